@@ -1,0 +1,102 @@
+//! `sar-adapt bench`: speed figures measured in one run, reported as
+//! medians (this machine is shared and noisy).
+
+use super::{load_env, Failure, Outcome};
+use crate::eval::evaluate;
+use crate::policy::Policy;
+use crate::rng::Rng;
+use crate::train::{self, TrainConfig};
+use serde_json::json;
+use std::time::Instant;
+
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Print one JSON object.
+    #[arg(long)]
+    json: bool,
+    /// Repetitions per figure (the median is reported).
+    #[arg(long, default_value_t = 7)]
+    repeat: u32,
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(|a, b| a.total_cmp(b));
+    if v.is_empty() {
+        0.0
+    } else {
+        v[v.len() / 2]
+    }
+}
+
+pub fn run(a: Args) -> Outcome {
+    let repeat = a.repeat.clamp(1, 1000);
+    let (_, env) = load_env("healthy", None)?;
+    let mut cfg = TrainConfig::default();
+
+    // Throughput: long epochs (10^6 steps each), single thread.
+    cfg.episodes = 125_000;
+    let mut q = [0f64; 270];
+    let mut rng = Rng::seeded(1);
+    let _ = train::run_epoch(&env, &cfg, 0.2, &mut q, &mut rng); // warm-up
+    let steps = cfg.episodes as f64 * cfg.questions as f64;
+    let mut rates = Vec::new();
+    let mut sink = 0.0;
+    for _ in 0..repeat {
+        let t = Instant::now();
+        let (s, _, _) = train::run_epoch(&env, &cfg, 0.2, &mut q, &mut rng);
+        sink += s;
+        rates.push(steps / t.elapsed().as_secs_f64());
+    }
+    let steps_per_s = median(rates);
+
+    // The paper's schedule: 100 x 35 x 8.
+    let paper = TrainConfig::default();
+    let mut paper_ms = Vec::new();
+    for i in 0..repeat.max(11) {
+        let t = Instant::now();
+        let tr = train::train(
+            &env,
+            &TrainConfig {
+                seed: i as u64,
+                ..paper.clone()
+            },
+        );
+        paper_ms.push(t.elapsed().as_secs_f64() * 1e3);
+        sink += tr.values[0];
+    }
+    let paper_ms = median(paper_ms);
+
+    // Evaluation of 10,000 sessions with the rule policy.
+    let mut eval_ms = Vec::new();
+    for _ in 0..repeat {
+        let t = Instant::now();
+        let r = evaluate(&env, &Policy::Rule, "healthy", 10_000, 8, 1);
+        eval_ms.push(t.elapsed().as_secs_f64() * 1e3);
+        sink += r.mean_return;
+    }
+    let eval_ms = median(eval_ms);
+    if !sink.is_finite() {
+        return Err(Failure::Runtime(
+            "benchmark produced a non-finite value".into(),
+        ));
+    }
+    if a.json {
+        println!(
+            "{}",
+            json!({
+                "train_steps_per_s": steps_per_s,
+                "paper_schedule_ms": paper_ms,
+                "eval_10k_sessions_ms": eval_ms,
+                "repeat": repeat,
+            })
+        );
+    } else {
+        println!(
+            "training throughput   {:.1} million steps/s (median of {repeat}, single thread)",
+            steps_per_s / 1e6
+        );
+        println!("paper schedule        {paper_ms:.2} ms for 100 epochs x 35 episodes x 8 questions (median)");
+        println!("eval 10,000 sessions  {eval_ms:.2} ms (median)");
+    }
+    Ok(())
+}

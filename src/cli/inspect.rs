@@ -1,0 +1,96 @@
+//! `sar-adapt inspect`: check a Q-table file and show its policy the way
+//! the paper presents its Q-table (each state, its Q-values, the greedy action).
+
+use super::{Failure, Outcome};
+use crate::model::{Action, State};
+use crate::qtable::{QTable, FORMAT_VERSION};
+use serde_json::json;
+use std::path::PathBuf;
+
+#[derive(clap::Args, Debug)]
+#[command(
+    after_help = "Exit status: 0 when the file is a valid Q-table for this build, \
+2 (with a one-line reason on stderr) when it is not."
+)]
+pub struct Args {
+    /// The Q-table file.
+    file: PathBuf,
+    /// Print one JSON object instead of a table.
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn run(a: Args) -> Outcome {
+    let t =
+        QTable::load(&a.file).map_err(|e| Failure::Input(format!("{}: {e}", a.file.display())))?;
+    let h = &t.provenance.hyperparameters;
+    let size = t.to_bytes().len();
+    if a.json {
+        let states: Vec<_> = State::all()
+            .map(|s| {
+                json!({
+                    "index": s.index(), "gaze": s.gaze.label(), "smile": s.smile.label(),
+                    "answer": s.answer.label(), "engagement": s.engagement.label(),
+                    "q": t.q(s), "greedy": t.greedy(s).label(),
+                })
+            })
+            .collect();
+        let v = json!({
+            "file": a.file.display().to_string(), "valid": true, "bytes": size,
+            "crc32": format!("{:08x}", t.checksum()), "format_version": FORMAT_VERSION,
+            "user_model": t.provenance.user_model, "sar_adapt_version": t.provenance.sar_adapt_version,
+            "hyperparameters": {
+                "epochs": h.epochs, "episodes": h.episodes, "questions": h.questions, "alpha": h.alpha,
+                "gamma": h.gamma, "epsilon": h.epsilon, "epsilon_decay": h.epsilon_decay, "seed": h.seed,
+            },
+            "actions": Action::LABELS, "states": states,
+        });
+        println!("{v:#}");
+        return Ok(());
+    }
+    println!(
+        "file:        {} ({size} bytes, crc32 {:08x}) - valid",
+        a.file.display(),
+        t.checksum()
+    );
+    println!("format:      SARQ version {FORMAT_VERSION}, 90 states x 3 actions, f32");
+    println!("user model:  {}", t.provenance.user_model);
+    println!(
+        "trained by:  sar-adapt {}, seed {}, {} epochs x {} episodes x {} questions",
+        t.provenance.sar_adapt_version, h.seed, h.epochs, h.episodes, h.questions
+    );
+    println!(
+        "settings:    alpha {}, gamma {}, epsilon {} (decay {} per epoch)",
+        h.alpha, h.gamma, h.epsilon, h.epsilon_decay
+    );
+    let mut counts = [0usize; 3];
+    println!();
+    println!(
+        "{:>5}  {:<7} {:<8} {:<6} {:<10} {:>12} {:>9} {:>12}  greedy",
+        "state", "gaze", "smile", "answer", "engagement", "enthusiastic", "neutral", "stimulating"
+    );
+    for s in State::all() {
+        let q = t.q(s);
+        let g = t.greedy(s);
+        counts[g.index()] += 1;
+        println!(
+            "{:>5}  {:<7} {:<8} {:<6} {:<10} {:>12.4} {:>9.4} {:>12.4}  {} ({})",
+            s.index(),
+            s.gaze.label(),
+            s.smile.label(),
+            s.answer.label(),
+            s.engagement.label(),
+            q[0],
+            q[1],
+            q[2],
+            g.label(),
+            g.paper_name()
+        );
+    }
+    println!();
+    println!(
+        "greedy actions: enthusiastic {} states, neutral {}, stimulating {}",
+        counts[0], counts[1], counts[2]
+    );
+    Ok(())
+}

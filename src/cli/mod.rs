@@ -1,0 +1,103 @@
+//! The `sar-adapt` command line: argument parsing (clap) and one module per
+//! subcommand. Every subcommand returns a [`Failure`] instead of exiting,
+//! so errors reach stderr as one line with a meaningful exit code:
+//! 2 for bad input (a file that does not check, a bad flag), 1 for an
+//! operation that failed (a file that cannot be written).
+
+use clap::{Parser, Subcommand};
+
+mod bench;
+mod eval;
+mod inspect;
+mod train;
+
+/// Why a subcommand failed.
+#[derive(Debug)]
+pub enum Failure {
+    /// Bad input from the user (exit 2).
+    Input(String),
+    /// Something the user asked for could not be done (exit 1).
+    Runtime(String),
+}
+
+impl Failure {
+    fn code(&self) -> i32 {
+        match self {
+            Failure::Input(_) => 2,
+            Failure::Runtime(_) => 1,
+        }
+    }
+    fn message(&self) -> &str {
+        match self {
+            Failure::Input(m) | Failure::Runtime(m) => m,
+        }
+    }
+}
+
+/// Result of a subcommand.
+pub type Outcome = Result<(), Failure>;
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "sar-adapt",
+    version,
+    about = "Adaptive behaviour for a socially assistive robot (Pepper) in a cooking-quiz cognitive training",
+    long_about = "Adaptive behaviour for a socially assistive robot (Pepper) in a cooking-quiz \
+                  cognitive training: train a Q-learning policy against simulated users, inspect \
+                  and evaluate it."
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// Train a Q-table against a simulated user and write it to a file.
+    Train(train::Args),
+    /// Check a Q-table file and print its metadata and policy.
+    Inspect(inspect::Args),
+    /// Evaluate a policy (a Q-table or a baseline) on simulated sessions.
+    Eval(eval::Args),
+    /// Measure training and evaluation speed.
+    Bench(bench::Args),
+}
+
+/// Parses the arguments, runs the subcommand and returns the exit code.
+pub fn main() -> i32 {
+    let cli = match Cli::try_parse() {
+        Ok(c) => c,
+        Err(e) => {
+            let _ = e.print();
+            return if e.use_stderr() { 2 } else { 0 };
+        }
+    };
+    let result = match cli.command {
+        Command::Train(a) => train::run(a),
+        Command::Inspect(a) => inspect::run(a),
+        Command::Eval(a) => eval::run(a),
+        Command::Bench(a) => bench::run(a),
+    };
+    match result {
+        Ok(()) => 0,
+        Err(f) => {
+            eprintln!("sar-adapt: error: {}", f.message());
+            f.code()
+        }
+    }
+}
+
+/// Loads the three data files of an environment.
+pub(crate) fn load_env(
+    user_model: &str,
+    reward: Option<&str>,
+) -> Result<(crate::usermodel::UserModel, crate::env::Env), Failure> {
+    let model = crate::usermodel::UserModel::resolve(user_model)
+        .map_err(|e| Failure::Input(e.to_string()))?;
+    let reward =
+        crate::reward::Reward::resolve(reward).map_err(|e| Failure::Input(e.to_string()))?;
+    let eng = crate::engagement::EngagementParams::builtin()
+        .map_err(|e| Failure::Input(e.to_string()))?;
+    let env = crate::env::Env::new(&model, &eng, &reward);
+    Ok((model, env))
+}

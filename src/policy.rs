@@ -1,0 +1,62 @@
+//! Policies: the greedy policy of a Q-table (what the robot runs) and the
+//! baselines it is evaluated against. Pure: a state in, an action out.
+
+use crate::model::{Action, Answer, Engagement, State};
+use crate::qtable::QTable;
+use crate::rng::Rng;
+
+/// A way of choosing the robot's action.
+#[derive(Debug, Clone)]
+pub enum Policy {
+    /// Greedy on a Q-table (ties to a0).
+    Table(Box<QTable>),
+    /// Uniformly random (its own random stream, so the user's stream stays common).
+    Random,
+    /// Always the same action.
+    Fixed(Action),
+    /// The hand-written baseline: stimulating when low, enthusiastic when
+    /// engaged and right, neutral otherwise.
+    Rule,
+}
+
+impl Policy {
+    /// Parses `random`, `enthusiastic`, `neutral`, `stimulating` or `rule`;
+    /// anything else is `None` (a file path).
+    pub fn baseline(name: &str) -> Option<Policy> {
+        match name {
+            "random" => Some(Policy::Random),
+            "rule" => Some(Policy::Rule),
+            _ => Action::from_label(name).map(Policy::Fixed),
+        }
+    }
+
+    /// Short name for reports.
+    pub fn name(&self) -> String {
+        match self {
+            Policy::Table(t) => format!("learned ({})", t.provenance.user_model),
+            Policy::Random => "random".into(),
+            Policy::Fixed(a) => a.label().into(),
+            Policy::Rule => "rule".into(),
+        }
+    }
+
+    /// The action for `state`; `rng` is used only by `Random`.
+    #[inline]
+    pub fn decide(&self, state: State, rng: &mut Rng) -> Action {
+        match self {
+            Policy::Table(t) => t.greedy(state),
+            Policy::Random => Action::ALL[rng.below(3) as usize],
+            Policy::Fixed(a) => *a,
+            Policy::Rule => rule(state),
+        }
+    }
+}
+
+/// The rule baseline.
+pub fn rule(s: State) -> Action {
+    match (s.engagement, s.answer) {
+        (Engagement::Low, _) => Action::Stimulating,
+        (_, Answer::Right) => Action::Enthusiastic,
+        _ => Action::Neutral,
+    }
+}
