@@ -200,6 +200,10 @@ builtin!(
     "user-models/mci.toml",
     "reward.toml",
     "engagement.toml",
+    "recipes/pasta-al-pomodoro.toml",
+    "recipes/tiramisu.toml",
+    "personalities/extrovert.toml",
+    "personalities/introvert.toml",
 );
 
 /// The shipped file at `rel` (a path under `assets/`).

@@ -50,7 +50,7 @@ impl Episode {
 
     /// Whether the current state's answer is right.
     pub fn answer_right(&self) -> bool {
-        (self.state / Engagement::COUNT) % 2 == 0
+        (self.state / Engagement::COUNT).is_multiple_of(2)
     }
 }
 

@@ -17,6 +17,7 @@
 //!   (`assets/user-models/*.toml`), checked on load, compiled to alias tables.
 //! - [`reward`]: the reward function as data (`assets/reward.toml`).
 //! - [`env`]: the simulated-user MDP the trainer and evaluator share.
+//! - [`perception`]: raw NAOqi ALMemory values to one question's gaze and smile.
 //! - [`train`]: the paper's tabular Q-learning and its convergence measures.
 //! - [`policy`]: greedy-on-a-table and the baselines (random, fixed, rule).
 //! - [`eval`]: policy evaluation with common random numbers and 95% CIs.
@@ -38,20 +39,26 @@
 pub mod answer;
 pub mod assets;
 pub mod cli;
+pub mod config;
+pub mod daemon;
 pub mod engagement;
 pub mod env;
 pub mod eval;
 pub mod fsutil;
+pub mod game;
 pub mod model;
+pub mod perception;
 pub mod personality;
 pub mod policy;
 pub mod qtable;
 pub mod recipe;
 pub mod reward;
 pub mod rng;
+pub mod session;
 pub mod svg;
 pub mod train;
 pub mod usermodel;
+pub mod wire;
 
 /// This build's version, recorded in every Q-table it trains.
 pub const VERSION: &str = env!("CARGO_PKG_VERSION");

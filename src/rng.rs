@@ -82,7 +82,7 @@ impl<const N: usize> Alias<N> {
         let total: f64 = weights.iter().sum();
         let mut threshold = [1u64 << 32; N];
         let mut alias = [0u8; N];
-        if !(total > 0.0) || !total.is_finite() {
+        if total.is_nan() || total <= 0.0 || !total.is_finite() {
             // Degenerate: always outcome 0.
             for t in threshold.iter_mut().skip(1) {
                 *t = 0;

@@ -31,10 +31,11 @@ fn median(mut v: Vec<f64>) -> f64 {
 pub fn run(a: Args) -> Outcome {
     let repeat = a.repeat.clamp(1, 1000);
     let (_, env) = load_env("healthy", None)?;
-    let mut cfg = TrainConfig::default();
-
     // Throughput: long epochs (10^6 steps each), single thread.
-    cfg.episodes = 125_000;
+    let cfg = TrainConfig {
+        episodes: 125_000,
+        ..TrainConfig::default()
+    };
     let mut q = [0f64; 270];
     let mut rng = Rng::seeded(1);
     let _ = train::run_epoch(&env, &cfg, 0.2, &mut q, &mut rng); // warm-up

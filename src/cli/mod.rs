@@ -9,6 +9,8 @@ use clap::{Parser, Subcommand};
 mod bench;
 mod eval;
 mod inspect;
+mod report;
+mod run;
 mod train;
 
 /// Why a subcommand failed.
@@ -61,6 +63,10 @@ pub enum Command {
     Eval(eval::Args),
     /// Measure training and evaluation speed.
     Bench(bench::Args),
+    /// Run the on-robot daemon (talks to the NAOqi shim over ZeroMQ).
+    Run(run::Args),
+    /// Draw a session record as an SVG picture for the caregiver.
+    Report(report::Args),
 }
 
 /// Parses the arguments, runs the subcommand and returns the exit code.
@@ -77,6 +83,8 @@ pub fn main() -> i32 {
         Command::Inspect(a) => inspect::run(a),
         Command::Eval(a) => eval::run(a),
         Command::Bench(a) => bench::run(a),
+        Command::Run(a) => run::run(a),
+        Command::Report(a) => report::run(a),
     };
     match result {
         Ok(()) => 0,
@@ -85,6 +93,29 @@ pub fn main() -> i32 {
             f.code()
         }
     }
+}
+
+/// Logs to stderr with simplelog; no timestamps of our own under journald
+/// (`JOURNAL_STREAM` set), which stamps every line itself.
+pub fn init_logging(level: &str) {
+    use simplelog::{ColorChoice, ConfigBuilder, LevelFilter, TermLogger, TerminalMode};
+    let level = match level {
+        "error" => LevelFilter::Error,
+        "warn" => LevelFilter::Warn,
+        "debug" => LevelFilter::Debug,
+        "trace" => LevelFilter::Trace,
+        _ => LevelFilter::Info,
+    };
+    let mut b = ConfigBuilder::new();
+    b.set_target_level(LevelFilter::Off)
+        .set_thread_level(LevelFilter::Off);
+    if std::env::var_os("JOURNAL_STREAM").is_some() {
+        b.set_time_level(LevelFilter::Off);
+    } else {
+        let _ = b.set_time_offset_to_local();
+    }
+    b.add_filter_allow_str("sar_adapt");
+    let _ = TermLogger::init(level, b.build(), TerminalMode::Stderr, ColorChoice::Never);
 }
 
 /// Loads the three data files of an environment.

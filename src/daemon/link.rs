@@ -1,0 +1,210 @@
+//! The daemon's sockets: two ZeroMQ pipes, both bound here (see
+//! [`crate::wire`]). A reader task decodes incoming messages off the loop
+//! into two bounded queues (control: hello, heartbeat, reply; events:
+//! ALMemory), so a flood of events can never crowd out a reply, and a
+//! writer task sends commands; the loop only ever does non-blocking
+//! queue operations. Everything dropped is counted.
+
+use crate::config::Endpoint;
+use crate::wire::{self, ShimMessage};
+use log::warn;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+use tokio::sync::mpsc;
+use zeromq::{Socket, SocketRecv, SocketSend};
+
+/// Counters shared by the socket tasks and the loop.
+#[derive(Default, Debug)]
+pub struct LinkCounters {
+    pub received: AtomicU64,
+    pub bytes: AtomicU64,
+    pub malformed: AtomicU64,
+    pub too_large: AtomicU64,
+    pub invalid: AtomicU64,
+    pub multipart: AtomicU64,
+    pub events_dropped: AtomicU64,
+    pub control_dropped: AtomicU64,
+    pub sent: AtomicU64,
+    pub unsent: AtomicU64,
+    pub outbound_dropped: AtomicU64,
+}
+
+impl LinkCounters {
+    pub fn get(c: &AtomicU64) -> u64 {
+        c.load(Ordering::Relaxed)
+    }
+    /// All decode drops.
+    pub fn bad(&self) -> u64 {
+        Self::get(&self.malformed)
+            + Self::get(&self.too_large)
+            + Self::get(&self.invalid)
+            + Self::get(&self.multipart)
+    }
+}
+
+/// The loop's side of the link.
+pub struct Link {
+    pub control: mpsc::Receiver<ShimMessage>,
+    pub events: mpsc::Receiver<ShimMessage>,
+    outbound: mpsc::Sender<Vec<u8>>,
+    pub counters: Arc<LinkCounters>,
+    tasks: Vec<tokio::task::JoinHandle<()>>,
+    ipc_paths: Vec<std::path::PathBuf>,
+}
+
+fn prepare_ipc(ep: &Endpoint) -> Result<Option<std::path::PathBuf>, String> {
+    if let Endpoint::Ipc(p) = ep {
+        if let Some(dir) = p.parent() {
+            crate::fsutil::private_dir(dir)
+                .map_err(|e| format!("cannot create socket directory {}: {e}", dir.display()))?;
+        }
+        // A socket left by a previous run would make bind fail.
+        if p.exists() {
+            std::fs::remove_file(p)
+                .map_err(|e| format!("cannot remove stale socket {}: {e}", p.display()))?;
+        }
+        return Ok(Some(p.clone()));
+    }
+    Ok(None)
+}
+
+fn restrict(path: &Option<std::path::PathBuf>) {
+    #[cfg(unix)]
+    if let Some(p) = path {
+        use std::os::unix::fs::PermissionsExt;
+        let _ = std::fs::set_permissions(p, std::fs::Permissions::from_mode(0o600));
+    }
+}
+
+impl Link {
+    /// Binds both endpoints and starts the socket tasks.
+    pub async fn bind(
+        events: &Endpoint,
+        commands: &Endpoint,
+        event_queue: usize,
+    ) -> Result<Link, String> {
+        let ev_path = prepare_ipc(events)?;
+        let cmd_path = prepare_ipc(commands)?;
+        let mut pull = zeromq::PullSocket::new();
+        pull.bind(&events.zmq())
+            .await
+            .map_err(|e| format!("cannot bind events endpoint {}: {e}", events.zmq()))?;
+        restrict(&ev_path);
+        let mut push = zeromq::PushSocket::new();
+        push.bind(&commands.zmq())
+            .await
+            .map_err(|e| format!("cannot bind commands endpoint {}: {e}", commands.zmq()))?;
+        restrict(&cmd_path);
+
+        let counters = Arc::new(LinkCounters::default());
+        let (ctl_tx, control) = mpsc::channel(1024);
+        let (ev_tx, events_rx) = mpsc::channel(event_queue);
+        let (out_tx, mut out_rx) = mpsc::channel::<Vec<u8>>(1024);
+
+        let c = counters.clone();
+        let reader = tokio::spawn(async move {
+            let mut warned = 0u64;
+            loop {
+                let msg = match pull.recv().await {
+                    Ok(m) => m,
+                    Err(e) => {
+                        if warned < 10 {
+                            warn!("events socket: {e}");
+                            warned += 1;
+                        }
+                        tokio::time::sleep(Duration::from_millis(10)).await;
+                        continue;
+                    }
+                };
+                c.received.fetch_add(1, Ordering::Relaxed);
+                if msg.len() != 1 {
+                    c.multipart.fetch_add(1, Ordering::Relaxed);
+                    continue;
+                }
+                let Some(frame) = msg.get(0) else { continue };
+                c.bytes.fetch_add(frame.len() as u64, Ordering::Relaxed);
+                match wire::decode_shim(frame) {
+                    Ok(m @ ShimMessage::Event { .. }) => {
+                        if ev_tx.try_send(m).is_err() {
+                            c.events_dropped.fetch_add(1, Ordering::Relaxed);
+                        }
+                    }
+                    Ok(m) => {
+                        if ctl_tx.try_send(m).is_err() {
+                            c.control_dropped.fetch_add(1, Ordering::Relaxed);
+                        }
+                    }
+                    Err(e) => {
+                        let counter = match e {
+                            wire::DecodeError::TooLarge(_) => &c.too_large,
+                            wire::DecodeError::Invalid(_) => &c.invalid,
+                            _ => &c.malformed,
+                        };
+                        let n = counter.fetch_add(1, Ordering::Relaxed);
+                        if n < 5 || n.is_power_of_two() {
+                            warn!(
+                                "dropped message from shim ({} so far of this kind): {e}",
+                                n + 1
+                            );
+                        }
+                    }
+                }
+            }
+        });
+        let c = counters.clone();
+        let writer = tokio::spawn(async move {
+            while let Some(bytes) = out_rx.recv().await {
+                match tokio::time::timeout(
+                    Duration::from_millis(500),
+                    push.send(zeromq::ZmqMessage::from(bytes)),
+                )
+                .await
+                {
+                    Ok(Ok(())) => {
+                        c.sent.fetch_add(1, Ordering::Relaxed);
+                    }
+                    _ => {
+                        c.unsent.fetch_add(1, Ordering::Relaxed);
+                    }
+                }
+            }
+        });
+        Ok(Link {
+            control,
+            events: events_rx,
+            outbound: out_tx,
+            counters,
+            tasks: vec![reader, writer],
+            ipc_paths: [ev_path, cmd_path].into_iter().flatten().collect(),
+        })
+    }
+
+    /// Queues a message for the shim without waiting.
+    pub fn send(&self, msg: &wire::DaemonMessage) {
+        if self.outbound.try_send(wire::encode(msg)).is_err() {
+            self.counters
+                .outbound_dropped
+                .fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    /// Lets queued commands go out (up to `within`), then stops the tasks
+    /// and removes the ipc socket files.
+    pub async fn shutdown(mut self, within: Duration) {
+        let deadline = tokio::time::Instant::now() + within;
+        while self.outbound.capacity() < self.outbound.max_capacity()
+            && tokio::time::Instant::now() < deadline
+        {
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+        // Give the writer a moment to hand the last frame to the socket.
+        tokio::time::sleep(Duration::from_millis(20)).await;
+        for t in self.tasks.drain(..) {
+            t.abort();
+        }
+        for p in &self.ipc_paths {
+            let _ = std::fs::remove_file(p);
+        }
+    }
+}

@@ -1,0 +1,124 @@
+//! Session records: one JSON Lines file per session, for caregivers and
+//! researchers. A `start` line, one `question` line per question, an `end`
+//! line. Each line is written whole and flushed, so a crash loses at most
+//! the line being written; [`read`] reads a file back up to its last full
+//! record and says whether it ended cleanly.
+//!
+//! Records hold only per-question summaries: never raw perception
+//! streams, audio, or names.
+
+use crate::perception::PerceptionSummary;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Largest session file `read` accepts.
+pub const MAX_SESSION_BYTES: u64 = 4 * 1024 * 1024;
+
+/// The state that went to the Q-table.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StateRecord {
+    pub gaze: String,
+    pub smile: String,
+    pub answer: String,
+    pub engagement: String,
+    pub index: usize,
+}
+
+/// What the user answered.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AnswerRecord {
+    /// The option understood, `None` when no answer came in time.
+    pub option: Option<usize>,
+    pub correct_option: usize,
+    pub right: bool,
+    /// The recognised phrase and its confidence.
+    pub heard: Option<String>,
+    pub confidence: Option<f32>,
+    /// Times the question was asked (2 when repeated after a silence).
+    pub asked: u32,
+    pub timed_out: bool,
+}
+
+/// One line of a session file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum Record {
+    Start {
+        session: String,
+        /// Seconds since the Unix epoch.
+        at: f64,
+        personality: String,
+        profile: String,
+        recipe: String,
+        language: String,
+        qtable_crc32: String,
+        qtable_source: String,
+        sar_adapt_version: String,
+    },
+    Question {
+        session: String,
+        at: f64,
+        index: usize,
+        kind: String,
+        perception: PerceptionSummary,
+        state: StateRecord,
+        q_values: [f32; 3],
+        action: String,
+        phrase_id: String,
+        answer: AnswerRecord,
+        /// Seconds from the end of the question to the answer (or timeout).
+        response_time_s: f64,
+        qtable_crc32: String,
+    },
+    End {
+        session: String,
+        at: f64,
+        /// `completed`, `not_ready`, `no_answer`, `robot_lost`, `stopped`.
+        reason: String,
+        score: u32,
+        questions: u32,
+        duration_s: f64,
+    },
+}
+
+impl Record {
+    /// One JSON line (without the newline).
+    pub fn to_line(&self) -> String {
+        // Serialising these plain types cannot fail; NaN becomes null.
+        serde_json::to_string(self).unwrap_or_default()
+    }
+}
+
+/// A session file read back.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SessionFile {
+    pub records: Vec<Record>,
+    /// Lines that did not parse (a torn last line after a crash).
+    pub bad_lines: usize,
+    /// Whether the file ends with an `end` record.
+    pub complete: bool,
+}
+
+/// Reads a session file up to its last full record.
+pub fn read(path: &Path) -> Result<SessionFile, String> {
+    let text = crate::assets::read_limited(path, MAX_SESSION_BYTES).map_err(|e| e.to_string())?;
+    Ok(parse(&text))
+}
+
+/// Parses session text.
+pub fn parse(text: &str) -> SessionFile {
+    let mut records = Vec::new();
+    let mut bad_lines = 0;
+    for line in text.lines().filter(|l| !l.trim().is_empty()) {
+        match serde_json::from_str::<Record>(line) {
+            Ok(r) => records.push(r),
+            Err(_) => bad_lines += 1,
+        }
+    }
+    let complete = matches!(records.last(), Some(Record::End { .. }));
+    SessionFile {
+        records,
+        bad_lines,
+        complete,
+    }
+}

@@ -1,0 +1,479 @@
+//! The wire protocol between the daemon and the shim that runs beside
+//! NAOqi (or the simulated Pepper): defined once, here, and written down in
+//! the README so the Python shim can be written from the text alone.
+//!
+//! # Transport
+//!
+//! Two ZeroMQ PUSH/PULL pipes, both **bound by the daemon** and connected
+//! by the shim. libzmq (pyzmq) reconnects by itself, so a shim or NAOqi
+//! restart heals without the daemon rebuilding anything (the `zeromq`
+//! crate would not reconnect a connecting PUSH/PULL socket by itself).
+//!
+//! - `events`: shim PUSH -> daemon PULL: hello, heartbeats, ALMemory events, replies.
+//! - `commands`: daemon PUSH -> shim PULL: hello, heartbeats, robot commands.
+//!
+//! Every ZeroMQ message is one frame holding one MessagePack map with a
+//! `type` key (structs as named maps, so Python sees dicts). At most
+//! [`MAX_MESSAGE_BYTES`] per message and nesting depth [`MAX_DEPTH`];
+//! anything else (too big, not MessagePack, an unknown `type`, a missing
+//! or unknown key, a wrong type, NaN or infinity where a number is
+//! required) is a [`DecodeError`]: counted, logged and dropped.
+//!
+//! # Session
+//!
+//! The shim sends `hello` when it starts and every time it reconnects; the
+//! daemon answers with its own `hello`. Both send `heartbeat` every 0.5 s.
+//! A side that hears nothing for 3 s (configurable) treats the other as
+//! lost: the daemon pauses the game and resumes when messages flow again.
+//! A `hello` with another `protocol` number is refused (logged, counted).
+//!
+//! Every command carries an `id`; the shim answers each with one `reply`
+//! (`ok`, `error`, `elapsed_ms`) when the robot has *finished* it (for
+//! `say`: when speech ended), so the game knows what the robot is doing.
+
+use serde::{Deserialize, Serialize};
+use std::fmt;
+
+/// Protocol version exchanged in `hello`.
+pub const PROTOCOL_VERSION: u32 = 1;
+/// Largest message (bytes) either side accepts.
+pub const MAX_MESSAGE_BYTES: usize = 64 * 1024;
+/// Deepest MessagePack nesting accepted (NAOqi's own values are shallow).
+pub const MAX_DEPTH: usize = 16;
+/// Longest string field (text to say, ALMemory keys, errors), in bytes.
+pub const MAX_TEXT_BYTES: usize = 4096;
+/// Most words in one vocabulary.
+pub const MAX_WORDS: usize = 512;
+
+/// Messages from the shim to the daemon (`events` pipe).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
+pub enum ShimMessage {
+    /// First message after (re)connecting.
+    Hello {
+        protocol: u32,
+        /// Free text, e.g. `sar_shim 0.1 (NAOqi 2.5.10)`.
+        software: String,
+        /// Optional features, e.g. `tablet`.
+        #[serde(default)]
+        capabilities: Vec<String>,
+    },
+    /// Liveness, every 0.5 s.
+    Heartbeat { seq: u64, ts: f64 },
+    /// One ALMemory event or polled key: the key, NAOqi's raw value, and
+    /// the shim's wall-clock time in seconds since the Unix epoch.
+    Event {
+        key: String,
+        value: rmpv::Value,
+        ts: f64,
+    },
+    /// The outcome of command `id`, sent when the robot finished it.
+    Reply {
+        id: u64,
+        ok: bool,
+        #[serde(default)]
+        error: Option<String>,
+        elapsed_ms: f64,
+    },
+}
+
+/// Whether an animation names a path (`ALAnimationPlayer.run`) or a tag (`runTag`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AnimationKind {
+    Path,
+    Tag,
+}
+
+/// Informational context on a command. Shims ignore it; logs and the
+/// simulated Pepper (which plays the user) read it.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Meta {
+    /// Game stage: `greeting`, `ready`, `instruction`, `question`, `feedback`, `ending`, ...
+    pub stage: String,
+    /// Question number (0-based) when the stage has one.
+    #[serde(default)]
+    pub question: Option<u32>,
+    /// The adaptive action (`enthusiastic`, `neutral`, `stimulating`) for feedback.
+    #[serde(default)]
+    pub action: Option<String>,
+    /// Recipe id.
+    #[serde(default)]
+    pub recipe: Option<String>,
+}
+
+/// Messages from the daemon to the shim (`commands` pipe).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
+pub enum DaemonMessage {
+    Hello {
+        protocol: u32,
+        software: String,
+    },
+    Heartbeat {
+        seq: u64,
+        ts: f64,
+    },
+    /// Speak `text` in `language` (NAOqi name: `Italian`, `English`) with
+    /// NAOqi inline-tag units: volume 0..100 (`\vol=`), speed 50..400 %
+    /// (`\rspd=`), pitch 50..200 % (`\vct=`). Reply when speech ended.
+    Say {
+        id: u64,
+        text: String,
+        language: String,
+        volume: u8,
+        speed: u16,
+        pitch: u16,
+        #[serde(default)]
+        meta: Option<Meta>,
+    },
+    /// Run an animation; reply when it ended.
+    Animate {
+        id: u64,
+        animation: String,
+        kind: AnimationKind,
+        #[serde(default)]
+        meta: Option<Meta>,
+    },
+    /// Pause recognition, set language and vocabulary, resume.
+    SetVocabulary {
+        id: u64,
+        language: String,
+        words: Vec<String>,
+        word_spotting: bool,
+    },
+    /// Stop speech and animations now.
+    StopAll {
+        id: u64,
+    },
+    /// Show text and/or an image on the tablet (reply error `unsupported`
+    /// on a robot without ALTabletService).
+    Tablet {
+        id: u64,
+        #[serde(default)]
+        text: Option<String>,
+        #[serde(default)]
+        image: Option<String>,
+    },
+}
+
+impl DaemonMessage {
+    /// The command id (`None` for hello and heartbeat).
+    pub fn id(&self) -> Option<u64> {
+        match self {
+            DaemonMessage::Hello { .. } | DaemonMessage::Heartbeat { .. } => None,
+            DaemonMessage::Say { id, .. }
+            | DaemonMessage::Animate { id, .. }
+            | DaemonMessage::SetVocabulary { id, .. }
+            | DaemonMessage::StopAll { id }
+            | DaemonMessage::Tablet { id, .. } => Some(*id),
+        }
+    }
+}
+
+/// Why a message was dropped.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum DecodeError {
+    TooLarge(usize),
+    Empty,
+    Malformed(String),
+    Invalid(String),
+}
+
+impl fmt::Display for DecodeError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            DecodeError::TooLarge(n) => write!(
+                f,
+                "message of {n} bytes over the {MAX_MESSAGE_BYTES}-byte limit"
+            ),
+            DecodeError::Empty => write!(f, "empty message"),
+            DecodeError::Malformed(e) => write!(f, "malformed message: {e}"),
+            DecodeError::Invalid(e) => write!(f, "invalid message: {e}"),
+        }
+    }
+}
+
+impl std::error::Error for DecodeError {}
+
+impl DecodeError {
+    /// A short stable label for drop counters.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            DecodeError::TooLarge(_) => "too_large",
+            DecodeError::Empty => "empty",
+            DecodeError::Malformed(_) => "malformed",
+            DecodeError::Invalid(_) => "invalid",
+        }
+    }
+}
+
+/// Encodes a message as a MessagePack map.
+pub fn encode<T: Serialize>(msg: &T) -> Vec<u8> {
+    // Serialising these plain types into a Vec cannot fail.
+    rmp_serde::to_vec_named(msg).unwrap_or_default()
+}
+
+fn decode_raw<T: serde::de::DeserializeOwned>(bytes: &[u8]) -> Result<T, DecodeError> {
+    if bytes.is_empty() {
+        return Err(DecodeError::Empty);
+    }
+    if bytes.len() > MAX_MESSAGE_BYTES {
+        return Err(DecodeError::TooLarge(bytes.len()));
+    }
+    let mut rest = bytes;
+    let mut de = rmp_serde::Deserializer::new(&mut rest);
+    de.set_max_depth(MAX_DEPTH);
+    let v =
+        T::deserialize(&mut de).map_err(|e| DecodeError::Malformed(one_line(&e.to_string())))?;
+    drop(de);
+    if !rest.is_empty() {
+        return Err(DecodeError::Malformed(
+            "trailing bytes after the message".into(),
+        ));
+    }
+    Ok(v)
+}
+
+fn one_line(s: &str) -> String {
+    let mut s = s.replace(['\n', '\r'], " ");
+    s.truncate(200);
+    s
+}
+
+fn text(field: &str, s: &str) -> Result<(), DecodeError> {
+    if s.len() > MAX_TEXT_BYTES {
+        return Err(DecodeError::Invalid(format!(
+            "`{field}` longer than {MAX_TEXT_BYTES} bytes"
+        )));
+    }
+    Ok(())
+}
+
+fn finite(field: &str, v: f64) -> Result<(), DecodeError> {
+    if !v.is_finite() {
+        return Err(DecodeError::Invalid(format!(
+            "`{field}` is not a finite number"
+        )));
+    }
+    Ok(())
+}
+
+/// Decodes and checks a message from the shim.
+pub fn decode_shim(bytes: &[u8]) -> Result<ShimMessage, DecodeError> {
+    let m: ShimMessage = decode_raw(bytes)?;
+    match &m {
+        ShimMessage::Hello {
+            software,
+            capabilities,
+            ..
+        } => {
+            text("software", software)?;
+            if capabilities.len() > 64 {
+                return Err(DecodeError::Invalid("more than 64 capabilities".into()));
+            }
+        }
+        ShimMessage::Heartbeat { ts, .. } => finite("ts", *ts)?,
+        ShimMessage::Event { key, ts, .. } => {
+            text("key", key)?;
+            if key.is_empty() {
+                return Err(DecodeError::Invalid("empty `key`".into()));
+            }
+            finite("ts", *ts)?;
+        }
+        ShimMessage::Reply {
+            error, elapsed_ms, ..
+        } => {
+            if let Some(e) = error {
+                text("error", e)?;
+            }
+            finite("elapsed_ms", *elapsed_ms)?;
+            if *elapsed_ms < 0.0 {
+                return Err(DecodeError::Invalid("negative `elapsed_ms`".into()));
+            }
+        }
+    }
+    Ok(m)
+}
+
+/// Decodes and checks a message from the daemon (used by the simulator
+/// and by tests; the Python shim does the same checks).
+pub fn decode_daemon(bytes: &[u8]) -> Result<DaemonMessage, DecodeError> {
+    let m: DaemonMessage = decode_raw(bytes)?;
+    match &m {
+        DaemonMessage::Hello { software, .. } => text("software", software)?,
+        DaemonMessage::Heartbeat { ts, .. } => finite("ts", *ts)?,
+        DaemonMessage::Say {
+            text: t, language, ..
+        } => {
+            text("text", t)?;
+            text("language", language)?;
+        }
+        DaemonMessage::Animate { animation, .. } => text("animation", animation)?,
+        DaemonMessage::SetVocabulary {
+            words, language, ..
+        } => {
+            text("language", language)?;
+            if words.len() > MAX_WORDS {
+                return Err(DecodeError::Invalid(format!("more than {MAX_WORDS} words")));
+            }
+            for w in words {
+                text("words", w)?;
+            }
+        }
+        DaemonMessage::StopAll { .. } => {}
+        DaemonMessage::Tablet { text: t, image, .. } => {
+            if let Some(t) = t {
+                text("text", t)?;
+            }
+            if let Some(i) = image {
+                text("image", i)?;
+            }
+        }
+    }
+    Ok(m)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn all_shim() -> Vec<ShimMessage> {
+        vec![
+            ShimMessage::Hello {
+                protocol: 1,
+                software: "t".into(),
+                capabilities: vec!["tablet".into()],
+            },
+            ShimMessage::Heartbeat { seq: 3, ts: 1.5 },
+            ShimMessage::Event {
+                key: "WordRecognized".into(),
+                value: rmpv::Value::Array(vec!["si".into(), 0.8.into()]),
+                ts: 1.0,
+            },
+            ShimMessage::Reply {
+                id: 9,
+                ok: false,
+                error: Some("boom".into()),
+                elapsed_ms: 12.0,
+            },
+        ]
+    }
+
+    fn all_daemon() -> Vec<DaemonMessage> {
+        vec![
+            DaemonMessage::Hello {
+                protocol: 1,
+                software: "d".into(),
+            },
+            DaemonMessage::Heartbeat { seq: 1, ts: 2.0 },
+            DaemonMessage::Say {
+                id: 1,
+                text: "Ciao".into(),
+                language: "Italian".into(),
+                volume: 80,
+                speed: 100,
+                pitch: 100,
+                meta: Some(Meta {
+                    stage: "greeting".into(),
+                    ..Meta::default()
+                }),
+            },
+            DaemonMessage::Animate {
+                id: 2,
+                animation: "animations/Stand/Gestures/Hey_1".into(),
+                kind: AnimationKind::Path,
+                meta: None,
+            },
+            DaemonMessage::SetVocabulary {
+                id: 3,
+                language: "Italian".into(),
+                words: vec!["si".into()],
+                word_spotting: false,
+            },
+            DaemonMessage::StopAll { id: 4 },
+            DaemonMessage::Tablet {
+                id: 5,
+                text: Some("x".into()),
+                image: None,
+            },
+        ]
+    }
+
+    #[test]
+    fn every_message_round_trips_as_a_named_map() {
+        for m in all_shim() {
+            let b = encode(&m);
+            assert_eq!(decode_shim(&b), Ok(m.clone()));
+            let v: rmpv::Value = rmp_serde::from_slice(&b).unwrap();
+            assert!(v.is_map(), "{m:?} is not a map");
+        }
+        for m in all_daemon() {
+            assert_eq!(decode_daemon(&encode(&m)), Ok(m.clone()));
+        }
+    }
+
+    #[test]
+    fn malformed_messages_are_errors_not_panics() {
+        let reply_nan = encode(&ShimMessage::Reply {
+            id: 1,
+            ok: true,
+            error: None,
+            elapsed_ms: f64::NAN,
+        });
+        assert!(matches!(
+            decode_shim(&reply_nan),
+            Err(DecodeError::Invalid(_))
+        ));
+        assert_eq!(decode_shim(&[]), Err(DecodeError::Empty));
+        assert!(matches!(
+            decode_shim(&vec![0x90; MAX_MESSAGE_BYTES + 1]),
+            Err(DecodeError::TooLarge(_))
+        ));
+        // Unknown key, unknown type, wrong type.
+        let unknown = rmpv::Value::Map(vec![
+            ("type".into(), "heartbeat".into()),
+            ("seq".into(), 1.into()),
+            ("ts".into(), 1.0.into()),
+            ("colour".into(), "red".into()),
+        ]);
+        let wrong_type = rmpv::Value::Map(vec![
+            ("type".into(), "heartbeat".into()),
+            ("seq".into(), "one".into()),
+            ("ts".into(), 1.0.into()),
+        ]);
+        let bad_tag = rmpv::Value::Map(vec![("type".into(), "launch".into())]);
+        for v in [unknown, wrong_type, bad_tag] {
+            let mut b = Vec::new();
+            rmpv::encode::write_value(&mut b, &v).unwrap();
+            assert!(decode_shim(&b).is_err(), "{v} accepted");
+        }
+        // Deep nesting is refused before it can exhaust the stack.
+        let mut deep = vec![0x91u8; 10_000];
+        deep.push(0xc0);
+        assert!(decode_shim(&deep).is_err());
+        // Trailing garbage.
+        let mut b = encode(&ShimMessage::Heartbeat { seq: 1, ts: 1.0 });
+        b.push(0);
+        assert!(decode_shim(&b).is_err());
+        // Every prefix of every message.
+        for m in all_shim() {
+            let b = encode(&m);
+            for n in 0..b.len() {
+                let _ = decode_shim(&b[..n]);
+            }
+        }
+    }
+
+    #[test]
+    fn random_bytes_never_panic() {
+        let mut rng = crate::rng::Rng::seeded(99);
+        for _ in 0..20_000 {
+            let n = rng.below(200) as usize;
+            let b: Vec<u8> = (0..n).map(|_| rng.next_u64() as u8).collect();
+            let _ = decode_shim(&b);
+            let _ = decode_daemon(&b);
+        }
+    }
+}
