@@ -168,41 +168,88 @@ struct Caregiver {
     start: bool,
 }
 
+/// Fixed settings of a run, derived from the config.
+struct Settings {
+    timing: Timing,
+    heartbeat: Duration,
+    shim_timeout: Duration,
+    start_delay: Duration,
+    between: Duration,
+    qpoll: Duration,
+    stats_every: Duration,
+    period: Duration,
+    max_events: usize,
+    start: String,
+    fault_injection: bool,
+}
+
+/// Everything the shell owns between ticks.
+struct Shell {
+    cfg: Config,
+    opts: RunOptions,
+    set: Settings,
+    assets: Assets,
+    tables: qwatch::Tables,
+    writer: records::RecordWriter,
+    link: Link,
+    notifier: notify::Notifier,
+    t0: Instant,
+    perception: Perception,
+    game: Option<Game>,
+    caregiver: Caregiver,
+    link_up: bool,
+    tablet: bool,
+    last_seen: Duration,
+    ready_since: Option<Duration>,
+    next_start: Duration,
+    last_heartbeat: Option<Duration>,
+    hb_seq: u64,
+    last_qpoll: Duration,
+    last_stats: Duration,
+    last_watchdog: Duration,
+    loop_stats: stats::LoopStats,
+    summary: RunSummary,
+    seed: u64,
+    status: String,
+    profile: Profile,
+    personality: Personality,
+    stop_reason: Option<&'static str>,
+}
+
+/// Builds a game context from the shell's parts (a macro, so that the
+/// borrows of the different fields stay separate).
+macro_rules! ctx {
+    ($s:expr, $now:expr) => {
+        Ctx {
+            now: $now,
+            wall: wall(),
+            perception: &mut $s.perception,
+            table: &$s.tables.get($s.profile).table,
+            personality: pick(&$s.assets.personalities, $s.personality),
+            engagement: &$s.assets.engagement,
+        }
+    };
+}
+
 async fn main_loop(cfg: Config, opts: RunOptions) -> Result<RunSummary, String> {
     let scale = cfg.daemon.time_scale;
     let state = config::state_dir(&cfg.daemon);
     let runtime = config::runtime_dir(&cfg.daemon);
-    crate::fsutil::private_dir(&state)
-        .map_err(|e| format!("cannot create state directory {}: {e}", state.display()))?;
-    let ev = if cfg.endpoints.events.is_empty() {
-        config::default_endpoint(&runtime, "events")
-    } else {
-        cfg.endpoints.events.clone()
-    };
-    let cmd = if cfg.endpoints.commands.is_empty() {
-        config::default_endpoint(&runtime, "commands")
-    } else {
-        cfg.endpoints.commands.clone()
-    };
-    let ev = Endpoint::parse(&ev, cfg.endpoints.allow_remote)
-        .map_err(|e| format!("endpoints.events: {e}"))?;
-    let cmd = Endpoint::parse(&cmd, cfg.endpoints.allow_remote)
-        .map_err(|e| format!("endpoints.commands: {e}"))?;
+    crate::fsutil::private_dir(&state).map_err(|e| format!("cannot create state directory {}: {e}", state.display()))?;
+    let ev = if cfg.endpoints.events.is_empty() { config::default_endpoint(&runtime, "events") } else { cfg.endpoints.events.clone() };
+    let cmd = if cfg.endpoints.commands.is_empty() { config::default_endpoint(&runtime, "commands") } else { cfg.endpoints.commands.clone() };
+    let ev = Endpoint::parse(&ev, cfg.endpoints.allow_remote).map_err(|e| format!("endpoints.events: {e}"))?;
+    let cmd = Endpoint::parse(&cmd, cfg.endpoints.allow_remote).map_err(|e| format!("endpoints.commands: {e}"))?;
     for e in [&ev, &cmd] {
         if e.is_remote() {
             warn!("endpoint {} accepts remote peers (endpoints.allow_remote = true): anyone who can reach it can drive the robot", e.zmq());
         }
     }
     let assets = load_assets(&cfg)?;
-    let qdir = if cfg.daemon.qtable_dir.is_empty() {
-        state.join("qtables")
-    } else {
-        PathBuf::from(&cfg.daemon.qtable_dir)
-    };
-    let mut tables = qwatch::Tables::load(&qdir);
-    let mut writer = records::RecordWriter::start(state.join("sessions"));
-
-    let mut link = Link::bind(&ev, &cmd, cfg.daemon.event_queue).await?;
+    let qdir = if cfg.daemon.qtable_dir.is_empty() { state.join("qtables") } else { PathBuf::from(&cfg.daemon.qtable_dir) };
+    let tables = qwatch::Tables::load(&qdir);
+    let writer = records::RecordWriter::start(state.join("sessions"));
+    let link = Link::bind(&ev, &cmd, cfg.daemon.event_queue).await?;
     info!("listening: events {} commands {}", ev.zmq(), cmd.zmq());
     let mut notifier = notify::Notifier::from_env();
     notifier.send("READY=1\nSTATUS=waiting for the NAOqi shim");
@@ -211,329 +258,361 @@ async fn main_loop(cfg: Config, opts: RunOptions) -> Result<RunSummary, String> 
     let mut sigint = signal(SignalKind::interrupt()).map_err(|e| e.to_string())?;
     let mut sighup = signal(SignalKind::hangup()).map_err(|e| e.to_string())?;
 
-    let period = Duration::from_secs_f64(1.0 / cfg.daemon.rate_hz);
-    let mut interval = tokio::time::interval(period);
+    let set = Settings {
+        timing: Timing {
+            answer_timeout: secs(cfg.game.answer_timeout_s, scale),
+            ready_timeout: secs(cfg.game.ready_timeout_s, scale),
+            command_timeout: secs(cfg.game.command_timeout_s, scale),
+            pause_timeout: secs(cfg.session.pause_timeout_s, scale),
+            repeat_on_timeout: cfg.game.repeat_on_timeout,
+            min_confidence: cfg.game.min_confidence as f32,
+            tablet: cfg.game.tablet,
+            word_spotting: cfg.game.word_spotting,
+        },
+        heartbeat: Duration::from_secs_f64(cfg.endpoints.heartbeat_s),
+        shim_timeout: Duration::from_secs_f64(cfg.endpoints.shim_timeout_s),
+        start_delay: secs(cfg.session.start_delay_s, scale),
+        between: secs(cfg.session.between_sessions_s, scale),
+        qpoll: Duration::from_secs_f64(cfg.daemon.qtable_poll_s),
+        stats_every: Duration::from_secs_f64(cfg.daemon.stats_interval_s),
+        period: Duration::from_secs_f64(1.0 / cfg.daemon.rate_hz),
+        max_events: cfg.daemon.max_events_per_tick,
+        start: cfg.session.start.clone(),
+        fault_injection: cfg.daemon.fault_injection,
+    };
+    let mut interval = tokio::time::interval(set.period);
     interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-
-    let timing = Timing {
-        answer_timeout: secs(cfg.game.answer_timeout_s, scale),
-        ready_timeout: secs(cfg.game.ready_timeout_s, scale),
-        command_timeout: secs(cfg.game.command_timeout_s, scale),
-        pause_timeout: secs(cfg.session.pause_timeout_s, scale),
-        repeat_on_timeout: cfg.game.repeat_on_timeout,
-        min_confidence: cfg.game.min_confidence as f32,
-        tablet: cfg.game.tablet,
-        word_spotting: cfg.game.word_spotting,
+    let seed = opts.seed.unwrap_or_else(|| wall().to_bits());
+    let perception = Perception::new(cfg.perception.clone());
+    let mut sh = Shell {
+        cfg,
+        opts,
+        set,
+        assets,
+        tables,
+        writer,
+        link,
+        notifier,
+        t0: Instant::now(),
+        perception,
+        game: None,
+        caregiver: Caregiver { personality: None, profile: None, start: false },
+        link_up: false,
+        tablet: false,
+        last_seen: Duration::ZERO,
+        ready_since: None,
+        next_start: Duration::ZERO,
+        last_heartbeat: None,
+        hb_seq: 0,
+        last_qpoll: Duration::ZERO,
+        last_stats: Duration::ZERO,
+        last_watchdog: Duration::ZERO,
+        loop_stats: stats::LoopStats::default(),
+        summary: RunSummary::default(),
+        seed,
+        status: String::new(),
+        profile: Profile::Healthy,
+        personality: Personality::Extrovert,
+        stop_reason: None,
     };
-    let heartbeat = Duration::from_secs_f64(cfg.endpoints.heartbeat_s);
-    let shim_timeout = Duration::from_secs_f64(cfg.endpoints.shim_timeout_s);
-    let start_delay = secs(cfg.session.start_delay_s, scale);
-    let between = secs(cfg.session.between_sessions_s, scale);
-    let qpoll = Duration::from_secs_f64(cfg.daemon.qtable_poll_s);
-    let stats_every = Duration::from_secs_f64(cfg.daemon.stats_interval_s);
 
-    let t0 = Instant::now();
-    let mut perception = Perception::new(cfg.perception.clone());
-    let mut game: Option<Game> = None;
-    let mut caregiver = Caregiver {
-        personality: None,
-        profile: None,
-        start: false,
-    };
-    let mut link_up = false;
-    let mut tablet = false;
-    let mut last_seen = Duration::ZERO;
-    let mut ready_since: Option<Duration> = None;
-    let mut next_start = Duration::ZERO;
-    let mut last_heartbeat = Duration::ZERO;
-    let mut hb_seq = 0u64;
-    let mut last_qpoll = Duration::ZERO;
-    let mut last_stats = Duration::ZERO;
-    let mut last_watchdog = Duration::ZERO;
-    let mut loop_stats = stats::LoopStats::default();
-    let mut summary = RunSummary::default();
-    let mut seed = opts.seed.unwrap_or_else(|| wall().to_bits());
-    let mut status = String::new();
-    let mut session_profile = Profile::Healthy;
-    let mut session_personality = Personality::Extrovert;
-    let mut stop_reason: Option<&str> = None;
-
-    loop {
+    // Control messages (replies, hellos) are handled the moment they
+    // arrive, and so is speech (WordRecognized), so that a spoken answer
+    // gets its feedback command without waiting for the next tick; the
+    // fixed-rate tick does everything driven by time.
+    while sh.stop_reason.is_none() {
         tokio::select! {
             biased;
-            _ = sigterm.recv() => stop_reason = Some("SIGTERM"),
-            _ = sigint.recv() => stop_reason = Some("SIGINT"),
+            _ = sigterm.recv() => sh.stop_reason = Some("SIGTERM"),
+            _ = sigint.recv() => sh.stop_reason = Some("SIGINT"),
             _ = sighup.recv() => {
                 info!("SIGHUP: re-reading Q-tables");
-                let o = tables.poll(true);
-                summary.qtables_loaded += o.loaded as u64;
-                summary.qtables_refused += o.refused as u64;
-                continue;
+                let o = sh.tables.poll(true);
+                sh.summary.qtables_loaded += o.loaded as u64;
+                sh.summary.qtables_refused += o.refused as u64;
             }
             scheduled = interval.tick() => {
                 let woke = tokio::time::Instant::now();
-                let lateness = woke.saturating_duration_since(scheduled);
-                let now = t0.elapsed();
-                let wall_now = wall();
-
-                // 1. Messages: control first, then a budget of events.
-                let mut handled = 0usize;
-                let mut inbound: Vec<ShimMessage> = Vec::new();
-                while let Ok(m) = link.control.try_recv() {
-                    inbound.push(m);
+                sh.tick();
+                sh.loop_stats.record(woke.saturating_duration_since(scheduled), woke.elapsed(), sh.set.period);
+            }
+            Some(m) = sh.link.control.recv() => {
+                let mut effects = Vec::new();
+                sh.handle(m, &mut effects);
+                while let Ok(m) = sh.link.control.try_recv() {
+                    sh.handle(m, &mut effects);
                 }
-                while handled < cfg.daemon.max_events_per_tick {
-                    match link.events.try_recv() {
-                        Ok(m) => { inbound.push(m); handled += 1; }
+                sh.apply(&effects);
+            }
+            Some(m) = sh.link.events.recv() => {
+                let mut effects = Vec::new();
+                sh.handle(m, &mut effects);
+                let mut n = 1;
+                while n < sh.set.max_events {
+                    match sh.link.events.try_recv() {
+                        Ok(m) => { sh.handle(m, &mut effects); n += 1; }
                         Err(_) => break,
                     }
                 }
-                let mut effects: Vec<Effect> = Vec::new();
-                for m in inbound {
-                    last_seen = now;
-                    match m {
-                        ShimMessage::Hello { protocol, software, capabilities } => {
-                            if protocol != PROTOCOL_VERSION {
-                                summary.events_rejected += 1;
-                                error!("shim `{software}` speaks protocol {protocol}, this daemon {PROTOCOL_VERSION}: ignoring it");
-                                continue;
-                            }
-                            tablet = capabilities.iter().any(|c| c == "tablet");
-                            if !link_up {
-                                info!("robot connected: {software} (capabilities: {})", capabilities.join(", "));
-                            }
-                            link_up = true;
-                            if let Some(g) = game.as_mut() {
-                                let slot = tables.get(session_profile);
-                                let personality = pick(&assets.personalities, session_personality);
-                                let mut ctx = Ctx { now, wall: wall_now, perception: &mut perception, table: &slot.table, personality, engagement: &assets.engagement };
-                                effects.extend(g.on_link(true, &mut ctx));
-                            }
-                        }
-                        ShimMessage::Heartbeat { .. } => {}
-                        ShimMessage::Reply { id, ok, error, elapsed_ms } => {
-                            if !ok {
-                                debug!("command {id} failed after {elapsed_ms:.0} ms: {}", error.unwrap_or_default());
-                            }
-                            if let Some(g) = game.as_mut() { g.on_reply(id, ok); }
-                        }
-                        ShimMessage::Event { key, value, .. } => {
-                            match key.as_str() {
-                                "WordRecognized" => match word_hypotheses(&value) {
-                                    Some(h) => if let Some(g) = game.as_mut() {
-                                        let slot = tables.get(session_profile);
-                                        let personality = pick(&assets.personalities, session_personality);
-                                        let mut ctx = Ctx { now, wall: wall_now, perception: &mut perception, table: &slot.table, personality, engagement: &assets.engagement };
-                                        effects.extend(g.on_words(&h, &mut ctx));
-                                    },
-                                    None => summary.events_rejected += 1,
-                                },
-                                "SarAdapt/Personality" => match caregiver_text(&value).as_deref().and_then(Personality::from_label) {
-                                    Some(p) => { info!("caregiver chose personality {}", p.label()); caregiver.personality = Some(p); }
-                                    None => summary.events_rejected += 1,
-                                },
-                                "SarAdapt/Profile" => match caregiver_text(&value).as_deref().and_then(Profile::from_label) {
-                                    Some(p) => { info!("caregiver chose profile {}", p.label()); caregiver.profile = Some(p); }
-                                    None => summary.events_rejected += 1,
-                                },
-                                "SarAdapt/Start" => caregiver.start = true,
-                                "SarAdapt/Debug/Stall" if cfg.daemon.fault_injection => {
-                                    let s = value.as_f64().or_else(|| value.as_u64().map(|v| v as f64)).unwrap_or(0.0).clamp(0.0, 60.0);
-                                    warn!("fault injection: stalling the loop for {s} s");
-                                    std::thread::sleep(Duration::from_secs_f64(s));
-                                }
-                                _ => match perception.ingest(&key, &value, now) {
-                                    Ingest::Used => {}
-                                    Ingest::Ignored => summary.events_ignored += 1,
-                                    Ingest::Dropped(r) => {
-                                        summary.events_rejected += 1;
-                                        if summary.events_rejected < 5 || summary.events_rejected.is_power_of_two() {
-                                            warn!("dropped event {}: {r:?} ({} so far)", truncate(&key, 80), summary.events_rejected);
-                                        }
-                                    }
-                                },
-                            }
-                        }
-                    }
-                }
-
-                // 2. A lost robot.
-                if link_up && now.saturating_sub(last_seen) > shim_timeout {
-                    link_up = false;
-                    summary.robot_lost += 1;
-                    warn!("robot lost: no message from the shim for {:.1} s", now.saturating_sub(last_seen).as_secs_f64());
-                    if let Some(g) = game.as_mut() {
-                        let slot = tables.get(session_profile);
-                        let personality = pick(&assets.personalities, session_personality);
-                        let mut ctx = Ctx { now, wall: wall_now, perception: &mut perception, table: &slot.table, personality, engagement: &assets.engagement };
-                        effects.extend(g.on_link(false, &mut ctx));
-                    }
-                }
-
-                // 3. Perception, session start, the game.
-                perception.sample(now);
-                if game.is_none() && link_up && now >= next_start {
-                    let cond = match cfg.session.start.as_str() {
-                        "immediately" => true,
-                        "caregiver" => caregiver.start,
-                        _ => perception.present(now),
-                    };
-                    if cond {
-                        let since = *ready_since.get_or_insert(now);
-                        if now.saturating_sub(since) >= start_delay || caregiver.start {
-                            session_personality = caregiver.personality.or_else(|| Personality::from_label(&cfg.session.personality)).unwrap_or(Personality::Extrovert);
-                            session_profile = caregiver.profile.or_else(|| Profile::from_label(&cfg.session.profile)).unwrap_or(Profile::Healthy);
-                            let language = Language::from_code(&cfg.session.language).unwrap_or(Language::It);
-                            let setup = Setup {
-                                session_id: format!("{}-{:03}", utc_stamp(wall_now), summary.sessions + 1),
-                                personality: session_personality,
-                                profile: session_profile,
-                                recipe: assets.recipe.clone(),
-                                language,
-                                seed,
-                                tablet,
-                            };
-                            seed = seed.wrapping_add(1);
-                            info!("session {} starts: personality {}, profile {}, recipe {}, language {}", setup.session_id, session_personality.label(), session_profile.label(), setup.recipe.id, language.code());
-                            let slot = tables.get(session_profile);
-                            let personality = pick(&assets.personalities, session_personality);
-                            let mut ctx = Ctx { now, wall: wall_now, perception: &mut perception, table: &slot.table, personality, engagement: &assets.engagement };
-                            game = Some(Game::new(setup, timing.clone(), &mut ctx));
-                            caregiver.start = false;
-                            ready_since = None;
-                        }
-                    } else {
-                        ready_since = None;
-                    }
-                }
-                if let Some(g) = game.as_mut() {
-                    let slot = tables.get(session_profile);
-                    let personality = pick(&assets.personalities, session_personality);
-                    let mut ctx = Ctx { now, wall: wall_now, perception: &mut perception, table: &slot.table, personality, engagement: &assets.engagement };
-                    effects.extend(g.tick(&mut ctx));
-                }
-
-                // 4. Commands and records.
-                apply(&effects, &link, &writer, link_up, opts.transcript);
-                let mut finished = false;
-                if let Some(g) = &game {
-                    let st = g.status();
-                    if st != status {
-                        notifier.send(&format!("STATUS=session: {st}"));
-                        status = st;
-                    }
-                    if g.finished() {
-                        summary.command_timeouts += g.timeouts() as u64;
-                        finished = true;
-                    }
-                } else {
-                    let st = if link_up { "idle, robot connected" } else { "waiting for the NAOqi shim" };
-                    if st != status {
-                        notifier.send(&format!("STATUS={st}"));
-                        status = st.to_string();
-                    }
-                }
-                if finished {
-                    if let Some(g) = game.take() {
-                        info!("session ended: score {}/{}", g.score(), g.decisions().len());
-                    }
-                    summary.sessions += 1;
-                    next_start = now + between;
-                    caregiver.personality = None;
-                    caregiver.profile = None;
-                    if opts.sessions.is_some_and(|n| summary.sessions >= n) {
-                        stop_reason = Some("session count reached");
-                    }
-                }
-
-                // 5. Housekeeping.
-                if now.saturating_sub(last_heartbeat) >= heartbeat {
-                    last_heartbeat = now;
-                    hb_seq += 1;
-                    if !link_up {
-                        link.send(&DaemonMessage::Hello { protocol: PROTOCOL_VERSION, software: format!("sar-adapt {}", crate::VERSION) });
-                    }
-                    link.send(&DaemonMessage::Heartbeat { seq: hb_seq, ts: wall_now });
-                }
-                if now.saturating_sub(last_qpoll) >= qpoll {
-                    last_qpoll = now;
-                    let o = tables.poll(false);
-                    summary.qtables_loaded += o.loaded as u64;
-                    summary.qtables_refused += o.refused as u64;
-                }
-                if let Some(w) = notifier.watchdog {
-                    if now.saturating_sub(last_watchdog) >= w {
-                        last_watchdog = now;
-                        notifier.send("WATCHDOG=1");
-                    }
-                }
-                loop_stats.record(lateness, woke.elapsed(), period);
-                if now.saturating_sub(last_stats) >= stats_every {
-                    last_stats = now;
-                    info!("{}; {}", loop_stats.period_line(), counters_line(&link.counters, &summary));
-                }
-                if stop_reason.is_some() {
-                    break;
-                }
+                sh.apply(&effects);
             }
         }
-        if stop_reason.is_some() {
-            break;
+    }
+    Ok(sh.shutdown().await)
+}
+
+impl Shell {
+    fn now(&self) -> Duration {
+        self.t0.elapsed()
+    }
+
+    /// One incoming message.
+    fn handle(&mut self, m: ShimMessage, effects: &mut Vec<Effect>) {
+        let now = self.now();
+        self.last_seen = now;
+        match m {
+            ShimMessage::Hello { protocol, software, capabilities } => {
+                if protocol != PROTOCOL_VERSION {
+                    self.summary.events_rejected += 1;
+                    error!("shim `{software}` speaks protocol {protocol}, this daemon {PROTOCOL_VERSION}: ignoring it");
+                    return;
+                }
+                self.tablet = capabilities.iter().any(|c| c == "tablet");
+                if !self.link_up {
+                    info!("robot connected: {software} (capabilities: {})", capabilities.join(", "));
+                }
+                self.link_up = true;
+                if let Some(g) = self.game.as_mut() {
+                    effects.extend(g.on_link(true, &mut ctx!(self, now)));
+                }
+            }
+            ShimMessage::Heartbeat { .. } => {}
+            ShimMessage::Reply { id, ok, error, elapsed_ms } => {
+                if !ok {
+                    debug!("command {id} failed after {elapsed_ms:.0} ms: {}", error.unwrap_or_default());
+                }
+                if let Some(g) = self.game.as_mut() {
+                    g.on_reply(id, ok);
+                    // The robot finished speaking: the next step goes now.
+                    effects.extend(g.tick(&mut ctx!(self, now)));
+                }
+            }
+            ShimMessage::Event { key, value, .. } => self.event(&key, &value, now, effects),
         }
     }
 
-    // Shutdown: stop the robot, close the session, flush, leave.
-    let reason = stop_reason.unwrap_or("stopped");
-    notifier.send("STOPPING=1\nSTATUS=stopping");
-    if let Some(mut g) = game.take() {
-        info!("{reason}: ending the session in progress");
-        let slot = tables.get(session_profile);
-        let personality = pick(&assets.personalities, session_personality);
-        let now = t0.elapsed();
-        let mut ctx = Ctx {
-            now,
-            wall: wall(),
-            perception: &mut perception,
-            table: &slot.table,
-            personality,
-            engagement: &assets.engagement,
+    fn event(&mut self, key: &str, value: &rmpv::Value, now: Duration, effects: &mut Vec<Effect>) {
+        match key {
+            "WordRecognized" => match word_hypotheses(value) {
+                Some(h) => {
+                    if let Some(g) = self.game.as_mut() {
+                        effects.extend(g.on_words(&h, &mut ctx!(self, now)));
+                    }
+                }
+                None => self.summary.events_rejected += 1,
+            },
+            "SarAdapt/Personality" => match caregiver_text(value).as_deref().and_then(Personality::from_label) {
+                Some(p) => {
+                    info!("caregiver chose personality {}", p.label());
+                    self.caregiver.personality = Some(p);
+                }
+                None => self.summary.events_rejected += 1,
+            },
+            "SarAdapt/Profile" => match caregiver_text(value).as_deref().and_then(Profile::from_label) {
+                Some(p) => {
+                    info!("caregiver chose profile {}", p.label());
+                    self.caregiver.profile = Some(p);
+                }
+                None => self.summary.events_rejected += 1,
+            },
+            "SarAdapt/Start" => self.caregiver.start = true,
+            "SarAdapt/Debug/Stall" if self.set.fault_injection => {
+                let s = value.as_f64().or_else(|| value.as_u64().map(|v| v as f64)).unwrap_or(0.0).clamp(0.0, 60.0);
+                warn!("fault injection: stalling the loop for {s} s");
+                std::thread::sleep(Duration::from_secs_f64(s));
+            }
+            _ => match self.perception.ingest(key, value, now) {
+                Ingest::Used => {}
+                Ingest::Ignored => self.summary.events_ignored += 1,
+                Ingest::Dropped(r) => {
+                    self.summary.events_rejected += 1;
+                    let n = self.summary.events_rejected;
+                    if n < 5 || n.is_power_of_two() {
+                        warn!("dropped event {}: {r} ({n} so far)", truncate(key, 80));
+                    }
+                }
+            },
+        }
+    }
+
+    /// The fixed-rate tick: everything driven by time.
+    fn tick(&mut self) {
+        let now = self.now();
+        let mut effects = Vec::new();
+        if self.link_up && now.saturating_sub(self.last_seen) > self.set.shim_timeout {
+            self.link_up = false;
+            self.summary.robot_lost += 1;
+            warn!("robot lost: no message from the shim for {:.1} s", now.saturating_sub(self.last_seen).as_secs_f64());
+            if let Some(g) = self.game.as_mut() {
+                effects.extend(g.on_link(false, &mut ctx!(self, now)));
+            }
+        }
+        self.perception.sample(now);
+        if self.game.is_none() && self.link_up && now >= self.next_start {
+            self.maybe_start(now);
+        }
+        if let Some(g) = self.game.as_mut() {
+            effects.extend(g.tick(&mut ctx!(self, now)));
+        }
+        self.apply(&effects);
+        self.after_game(now);
+        self.housekeeping(now);
+    }
+
+    fn maybe_start(&mut self, now: Duration) {
+        let cond = match self.set.start.as_str() {
+            "immediately" => true,
+            "caregiver" => self.caregiver.start,
+            _ => self.perception.present(now),
         };
-        let effects = g.stop(&mut ctx);
-        apply(&effects, &link, &writer, link_up, opts.transcript);
-        summary.command_timeouts += g.timeouts() as u64;
+        if !cond {
+            self.ready_since = None;
+            return;
+        }
+        let since = *self.ready_since.get_or_insert(now);
+        if now.saturating_sub(since) < self.set.start_delay && !self.caregiver.start {
+            return;
+        }
+        let s = &self.cfg.session;
+        self.personality = self.caregiver.personality.or_else(|| Personality::from_label(&s.personality)).unwrap_or(Personality::Extrovert);
+        self.profile = self.caregiver.profile.or_else(|| Profile::from_label(&s.profile)).unwrap_or(Profile::Healthy);
+        let language = Language::from_code(&s.language).unwrap_or(Language::It);
+        let setup = Setup {
+            session_id: format!("{}-{:03}", utc_stamp(wall()), self.summary.sessions + 1),
+            personality: self.personality,
+            profile: self.profile,
+            recipe: self.assets.recipe.clone(),
+            language,
+            seed: self.seed,
+            tablet: self.tablet,
+        };
+        self.seed = self.seed.wrapping_add(1);
+        info!(
+            "session {} starts: personality {}, profile {}, recipe {}, language {}",
+            setup.session_id,
+            self.personality.label(),
+            self.profile.label(),
+            setup.recipe.id,
+            language.code()
+        );
+        let timing = self.set.timing.clone();
+        let g = Game::new(setup, timing, &mut ctx!(self, now));
+        self.game = Some(g);
+        self.caregiver.start = false;
+        self.ready_since = None;
     }
-    writer.close();
-    let all = loop_stats.jitter_all.percentiles();
-    let work = loop_stats.work_all.percentiles();
-    info!(
-        "exit ({reason}): {} ticks, jitter p50 {:.3} ms p99 {:.3} ms max {:.3} ms, work p99 {:.3} ms; {}",
-        loop_stats.ticks, all.p50_ms, all.p99_ms, all.max_ms, work.p99_ms, counters_line(&link.counters, &summary)
-    );
-    summary.ticks = loop_stats.ticks;
-    summary.missed_ticks = loop_stats.missed;
-    summary.jitter = all;
-    summary.work = work;
-    summary.messages = LinkCounters::get(&link.counters.received);
-    summary.bad_messages = link.counters.bad();
-    summary.events_dropped = LinkCounters::get(&link.counters.events_dropped);
-    summary.records_written = writer
-        .counters
-        .written
-        .load(std::sync::atomic::Ordering::Relaxed);
-    summary.record_errors = writer
-        .counters
-        .errors
-        .load(std::sync::atomic::Ordering::Relaxed);
-    if let Ok(rd) = std::fs::read_dir(&writer.dir) {
-        let mut files: Vec<PathBuf> = rd
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| p.extension().is_some_and(|x| x == "jsonl"))
-            .collect();
-        files.sort();
-        summary.session_files = files;
+
+    fn after_game(&mut self, now: Duration) {
+        let st = match &self.game {
+            Some(g) => format!("session: {}", g.status()),
+            None if self.link_up => "idle, robot connected".to_string(),
+            None => "waiting for the NAOqi shim".to_string(),
+        };
+        if st != self.status {
+            self.notifier.send(&format!("STATUS={st}"));
+            self.status = st;
+        }
+        if self.game.as_ref().is_some_and(|g| g.finished()) {
+            if let Some(g) = self.game.take() {
+                info!("session ended: score {}/{}", g.score(), g.decisions().len());
+                self.summary.command_timeouts += g.timeouts() as u64;
+            }
+            self.summary.sessions += 1;
+            self.next_start = now + self.set.between;
+            self.caregiver.personality = None;
+            self.caregiver.profile = None;
+            if self.opts.sessions.is_some_and(|n| self.summary.sessions >= n) {
+                self.stop_reason = Some("session count reached");
+            }
+        }
     }
-    link.shutdown(Duration::from_millis(300)).await;
-    Ok(summary)
+
+    fn housekeeping(&mut self, now: Duration) {
+        if self.last_heartbeat.is_none_or(|t| now.saturating_sub(t) >= self.set.heartbeat) {
+            self.last_heartbeat = Some(now);
+            self.hb_seq += 1;
+            if !self.link_up {
+                self.link.send(&DaemonMessage::Hello { protocol: PROTOCOL_VERSION, software: format!("sar-adapt {}", crate::VERSION) });
+            }
+            self.link.send(&DaemonMessage::Heartbeat { seq: self.hb_seq, ts: wall() });
+        }
+        if now.saturating_sub(self.last_qpoll) >= self.set.qpoll {
+            self.last_qpoll = now;
+            let o = self.tables.poll(false);
+            self.summary.qtables_loaded += o.loaded as u64;
+            self.summary.qtables_refused += o.refused as u64;
+        }
+        if let Some(w) = self.notifier.watchdog {
+            if now.saturating_sub(self.last_watchdog) >= w {
+                self.last_watchdog = now;
+                self.notifier.send("WATCHDOG=1");
+            }
+        }
+        if now.saturating_sub(self.last_stats) >= self.set.stats_every {
+            self.last_stats = now;
+            info!("{}; {}", self.loop_stats.period_line(), counters_line(&self.link.counters, &self.summary));
+        }
+    }
+
+    fn apply(&self, effects: &[Effect]) {
+        apply(effects, &self.link, &self.writer, self.link_up, self.opts.transcript);
+    }
+
+    /// Shutdown: stop the robot, close the session, flush, leave.
+    async fn shutdown(mut self) -> RunSummary {
+        let reason = self.stop_reason.unwrap_or("stopped");
+        self.notifier.send("STOPPING=1\nSTATUS=stopping");
+        let now = self.now();
+        if let Some(mut g) = self.game.take() {
+            info!("{reason}: ending the session in progress");
+            let effects = g.stop(&mut ctx!(self, now));
+            self.apply(&effects);
+            self.summary.command_timeouts += g.timeouts() as u64;
+        }
+        self.writer.close();
+        let all = self.loop_stats.jitter_all.percentiles();
+        let work = self.loop_stats.work_all.percentiles();
+        info!(
+            "exit ({reason}): {} ticks, jitter p50 {:.3} ms p99 {:.3} ms max {:.3} ms, work p99 {:.3} ms; {}",
+            self.loop_stats.ticks,
+            all.p50_ms,
+            all.p99_ms,
+            all.max_ms,
+            work.p99_ms,
+            counters_line(&self.link.counters, &self.summary)
+        );
+        let mut summary = self.summary.clone();
+        summary.ticks = self.loop_stats.ticks;
+        summary.missed_ticks = self.loop_stats.missed;
+        summary.jitter = all;
+        summary.work = work;
+        let c = &self.link.counters;
+        summary.messages = LinkCounters::get(&c.received);
+        summary.bad_messages = c.bad();
+        summary.events_dropped = LinkCounters::get(&c.events_dropped);
+        summary.records_written = self.writer.counters.written.load(std::sync::atomic::Ordering::Relaxed);
+        summary.record_errors = self.writer.counters.errors.load(std::sync::atomic::Ordering::Relaxed);
+        if let Ok(rd) = std::fs::read_dir(&self.writer.dir) {
+            let mut files: Vec<PathBuf> = rd
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| p.extension().is_some_and(|x| x == "jsonl"))
+                .collect();
+            files.sort();
+            summary.session_files = files;
+        }
+        self.link.shutdown(Duration::from_millis(300)).await;
+        summary
+    }
 }
 
 fn pick(ps: &[(Personality, PersonalityProfile)], p: Personality) -> &PersonalityProfile {
