@@ -29,6 +29,7 @@
 //!   errors; the shipped files are compiled in.
 //! - [`fsutil`]: atomic writes and private files.
 //! - [`svg`]: the SVG charts (convergence plots).
+//! - [`sim`]: a simulated Pepper (stand-in for the NAOqi shim) with a simulated user.
 //! - [`cli`]: the `sar-adapt` subcommands (`train`, `inspect`, `eval`,
 //!   `bench`).
 //!
@@ -55,6 +56,7 @@ pub mod recipe;
 pub mod reward;
 pub mod rng;
 pub mod session;
+pub mod sim;
 pub mod svg;
 pub mod train;
 pub mod usermodel;

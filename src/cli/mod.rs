@@ -7,9 +7,11 @@
 use clap::{Parser, Subcommand};
 
 mod bench;
+mod demo;
 mod eval;
 mod inspect;
 mod report;
+mod sim;
 mod run;
 mod train;
 
@@ -63,10 +65,14 @@ pub enum Command {
     Eval(eval::Args),
     /// Measure training and evaluation speed.
     Bench(bench::Args),
+    /// Run a whole session on a simulated Pepper (daemon + simulator over ZeroMQ).
+    Demo(demo::Args),
     /// Run the on-robot daemon (talks to the NAOqi shim over ZeroMQ).
     Run(run::Args),
     /// Draw a session record as an SVG picture for the caregiver.
     Report(report::Args),
+    /// Run a simulated Pepper (stand-in for the NAOqi shim) with a simulated user.
+    Sim(sim::Args),
 }
 
 /// Parses the arguments, runs the subcommand and returns the exit code.
@@ -84,7 +90,9 @@ pub fn main() -> i32 {
         Command::Eval(a) => eval::run(a),
         Command::Bench(a) => bench::run(a),
         Command::Run(a) => run::run(a),
+        Command::Demo(a) => demo::run(a),
         Command::Report(a) => report::run(a),
+        Command::Sim(a) => sim::run(a),
     };
     match result {
         Ok(()) => 0,

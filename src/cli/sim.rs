@@ -1,0 +1,66 @@
+//! `sar-adapt sim`: a simulated Pepper (stand-in for the NAOqi shim) with a
+//! simulated user in front of it; see [`crate::sim`].
+
+use super::{Failure, Outcome};
+use crate::sim::{self, SimOptions};
+use std::path::PathBuf;
+
+#[derive(clap::Args, Debug)]
+#[command(after_help = "Start it beside `sar-adapt run` (either may start first). The endpoints default \
+to the daemon's: ipc sockets events.sock and commands.sock in its runtime directory. \
+Exits 0 on SIGINT/SIGTERM or after --sessions goodbyes.")]
+pub struct Args {
+    /// The daemon's events endpoint to connect to.
+    #[arg(long, value_name = "ENDPOINT")]
+    events: Option<String>,
+    /// The daemon's commands endpoint to connect to.
+    #[arg(long, value_name = "ENDPOINT")]
+    commands: Option<String>,
+    /// The simulated user: `healthy`, `mci` or a path to a user-model TOML file.
+    #[arg(long = "user-model", default_value = "healthy", value_name = "healthy|mci|PATH")]
+    user_model: String,
+    /// Time scale: every simulated duration is divided by N (heartbeats stay real-time).
+    #[arg(long, default_value_t = 1.0, value_name = "N")]
+    speed: f64,
+    /// Random seed of the simulated user.
+    #[arg(long, default_value_t = 1, value_name = "N")]
+    seed: u64,
+    /// Exit after N sessions (goodbye utterances); default: run until SIGINT/SIGTERM.
+    #[arg(long, value_name = "N")]
+    sessions: Option<u32>,
+    /// Print a live transcript of the conversation to stdout.
+    #[arg(long)]
+    transcript: bool,
+    /// Write what the simulated user really was, per question, as JSON Lines at the end.
+    #[arg(long, value_name = "FILE")]
+    truth: Option<PathBuf>,
+}
+
+pub fn run(a: Args) -> Outcome {
+    let opts = SimOptions {
+        events: a.events,
+        commands: a.commands,
+        user_model: a.user_model,
+        speed: a.speed,
+        seed: a.seed,
+        sessions: a.sessions,
+        transcript: a.transcript,
+        truth: a.truth,
+        recipes: Vec::new(),
+        handle_signals: true,
+        stop: None,
+    };
+    opts.check().map_err(Failure::Input)?;
+    super::init_logging(if opts.transcript { "warn" } else { "info" });
+    let s = sim::run(opts).map_err(Failure::Runtime)?;
+    eprintln!(
+        "sar-adapt sim: stopped ({}): {} commands, {} replies, {} malformed, {} questions, {} sessions",
+        s.reason,
+        s.commands,
+        s.replies,
+        s.malformed,
+        s.truths.len(),
+        s.counters.goodbyes
+    );
+    Ok(())
+}
