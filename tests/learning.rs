@@ -29,11 +29,10 @@ fn shipped_config() -> TrainConfig {
     }
 }
 
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("sar-learning-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+mod common;
+
+fn tmp(name: &str) -> common::Tmp {
+    common::Tmp::new(&format!("learning-{name}"))
 }
 
 fn env_for(model: &str) -> Env {
@@ -55,7 +54,8 @@ fn run(args: &[&str]) -> std::process::Output {
 
 #[test]
 fn same_seed_gives_identical_bytes_and_another_seed_does_not() {
-    let d = tmp("det");
+    let t = tmp("det");
+    let d = &t.0;
     let (a, b, c) = (d.join("a.qtable"), d.join("b.qtable"), d.join("c.qtable"));
     for (out, seed) in [(&a, "7"), (&b, "7"), (&c, "8")] {
         let o = run(&[
@@ -113,7 +113,8 @@ fn loader_refuses_every_truncation_and_bit_flip_of_a_real_file() {
 
 #[test]
 fn inspect_exit_codes_and_one_line_errors() {
-    let d = tmp("inspect");
+    let t = tmp("inspect");
+    let d = &t.0;
     let ok = run(&["inspect", shipped("mci").to_str().unwrap()]);
     assert_eq!(ok.status.code(), Some(0));
     let out = String::from_utf8_lossy(&ok.stdout);
@@ -157,7 +158,8 @@ fn inspect_exit_codes_and_one_line_errors() {
 
 #[test]
 fn bad_user_model_file_is_refused_naming_the_field() {
-    let d = tmp("badmodel");
+    let t = tmp("badmodel");
+    let d = &t.0;
     let text = std::fs::read_to_string(
         Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/user-models/mci.toml"),
     )
@@ -299,7 +301,8 @@ fn cli_help_version_and_usage_errors() {
 
 #[test]
 fn train_writes_metrics_csv_and_a_readable_plot() {
-    let d = tmp("plot");
+    let t = tmp("plot");
+    let d = &t.0;
     let (csv, svg) = (d.join("m.csv"), d.join("p.svg"));
     let o = run(&[
         "train",

@@ -60,6 +60,9 @@ pub struct Args {
     /// Print each decision to stdout.
     #[arg(long)]
     transcript: bool,
+    /// At exit, write the run's figures (ticks, jitter, counters, session files) as JSON.
+    #[arg(long, value_name = "FILE.json")]
+    summary: Option<PathBuf>,
 }
 
 /// Applies command-line overrides, then re-checks the result.
@@ -110,5 +113,10 @@ pub fn run(a: Args) -> Outcome {
         s.records_written,
         s.record_errors
     );
+    if let Some(p) = &a.summary {
+        let json = serde_json::to_string_pretty(&s).map_err(|e| Failure::Runtime(e.to_string()))?;
+        crate::fsutil::write_atomic(p, json.as_bytes())
+            .map_err(|e| Failure::Runtime(format!("cannot write {}: {e}", p.display())))?;
+    }
     Ok(())
 }

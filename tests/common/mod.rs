@@ -1,0 +1,158 @@
+//! Shared helpers for the tests that run the real `sar-adapt` binary:
+//! the daemon and the simulator as separate processes over real ipc
+//! sockets. `SAR_ADAPT_BIN` selects another binary (CI runs these suites
+//! again with the i686 build).
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+pub fn bin() -> PathBuf {
+    std::env::var_os("SAR_ADAPT_BIN").map(PathBuf::from).unwrap_or_else(|| PathBuf::from(env!("CARGO_BIN_EXE_sar-adapt")))
+}
+
+pub fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// A private temporary directory removed on drop.
+pub struct Tmp(pub PathBuf);
+
+impl Tmp {
+    pub fn new(name: &str) -> Tmp {
+        // Short paths: ipc socket paths are limited to ~100 bytes.
+        let p = std::env::temp_dir().join(format!("sar-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&p);
+        std::fs::create_dir_all(&p).unwrap();
+        Tmp(p)
+    }
+    pub fn path(&self, rel: &str) -> PathBuf {
+        self.0.join(rel)
+    }
+}
+
+impl Drop for Tmp {
+    fn drop(&mut self) {
+        if std::env::var_os("SAR_KEEP_TMP").is_some() {
+            eprintln!("kept {}", self.0.display());
+            return;
+        }
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// A daemon and its directories.
+pub struct Rig {
+    pub tmp: Tmp,
+    pub daemon: Child,
+}
+
+impl Rig {
+    pub fn events(&self) -> String {
+        format!("ipc://{}/run/events.sock", self.tmp.0.display())
+    }
+    pub fn commands(&self) -> String {
+        format!("ipc://{}/run/commands.sock", self.tmp.0.display())
+    }
+    pub fn sessions_dir(&self) -> PathBuf {
+        self.tmp.path("state/sessions")
+    }
+    pub fn qtables(&self) -> PathBuf {
+        self.tmp.path("qtables")
+    }
+    pub fn summary(&self) -> PathBuf {
+        self.tmp.path("summary.json")
+    }
+    pub fn log(&self) -> String {
+        std::fs::read_to_string(self.tmp.path("daemon.log")).unwrap_or_default()
+    }
+    /// Session files, oldest first.
+    pub fn session_files(&self) -> Vec<PathBuf> {
+        let mut v: Vec<PathBuf> = std::fs::read_dir(self.sessions_dir())
+            .map(|rd| rd.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.extension().is_some_and(|x| x == "jsonl")).collect())
+            .unwrap_or_default();
+        v.sort();
+        v
+    }
+    /// Starts the simulator against this daemon.
+    pub fn sim(&self, user_model: &str, speed: f64, seed: u64, sessions: Option<u32>) -> Child {
+        let mut c = Command::new(bin());
+        c.args(["sim", "--events", &self.events(), "--commands", &self.commands(), "--user-model", user_model])
+            .args(["--speed", &speed.to_string(), "--seed", &seed.to_string(), "--transcript"])
+            .args(["--truth", self.tmp.path("truth.jsonl").to_str().unwrap()]);
+        if let Some(n) = sessions {
+            c.args(["--sessions", &n.to_string()]);
+        }
+        c.stdout(std::fs::File::create(self.tmp.path("sim.out")).unwrap())
+            .stderr(std::fs::File::create(self.tmp.path("sim.log")).unwrap())
+            .spawn()
+            .unwrap()
+    }
+    pub fn sim_transcript(&self) -> String {
+        std::fs::read_to_string(self.tmp.path("sim.out")).unwrap_or_default()
+    }
+}
+
+/// Starts `sar-adapt run` with private directories; `extra` are more flags.
+pub fn daemon(name: &str, extra: &[&str]) -> Rig {
+    let tmp = Tmp::new(name);
+    std::fs::create_dir_all(tmp.path("qtables")).unwrap();
+    for m in ["healthy", "mci"] {
+        std::fs::copy(repo().join(format!("assets/qtables/{m}.qtable")), tmp.path(&format!("qtables/{m}.qtable"))).unwrap();
+    }
+    let cfg = tmp.path("config.toml");
+    std::fs::write(
+        &cfg,
+        "[daemon]\nqtable_poll_s = 0.2\nstats_interval_s = 5\n[session]\nstart = \"immediately\"\nstart_delay_s = 0.5\nbetween_sessions_s = 1\n",
+    )
+    .unwrap();
+    let mut c = Command::new(bin());
+    c.args(["run", "--config", cfg.to_str().unwrap()])
+        .args(["--state-dir", tmp.path("state").to_str().unwrap()])
+        .args(["--runtime-dir", tmp.path("run").to_str().unwrap()])
+        .args(["--qtable-dir", tmp.path("qtables").to_str().unwrap()])
+        .args(["--summary", tmp.path("summary.json").to_str().unwrap()])
+        .args(extra)
+        .stdout(std::fs::File::create(tmp.path("daemon.out")).unwrap())
+        .stderr(std::fs::File::create(tmp.path("daemon.log")).unwrap())
+        .stdin(Stdio::null());
+    let daemon = c.spawn().unwrap();
+    let rig = Rig { tmp, daemon };
+    wait_for(Duration::from_secs(10), || rig.tmp.path("run/events.sock").exists());
+    rig
+}
+
+/// Polls `f` until it holds or `limit` passes; returns whether it held.
+pub fn wait_for(limit: Duration, mut f: impl FnMut() -> bool) -> bool {
+    let t = Instant::now();
+    while t.elapsed() < limit {
+        if f() {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    f()
+}
+
+/// Waits for a child to exit, killing it after `limit`.
+pub fn wait_exit(c: &mut Child, limit: Duration) -> Option<std::process::ExitStatus> {
+    let t = Instant::now();
+    while t.elapsed() < limit {
+        if let Ok(Some(s)) = c.try_wait() {
+            return Some(s);
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let _ = c.kill();
+    let _ = c.wait();
+    None
+}
+
+pub fn signal(c: &Child, sig: &str) {
+    let _ = Command::new("kill").args([&format!("-{sig}"), &c.id().to_string()]).status();
+}
+
+pub fn read_json(p: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(p).unwrap_or_default()).unwrap_or(serde_json::Value::Null)
+}
