@@ -6,9 +6,11 @@ use crate::sim::{self, SimOptions};
 use std::path::PathBuf;
 
 #[derive(clap::Args, Debug)]
-#[command(after_help = "Start it beside `sar-adapt run` (either may start first). The endpoints default \
+#[command(
+    after_help = "Start it beside `sar-adapt run` (either may start first). The endpoints default \
 to the daemon's: ipc sockets events.sock and commands.sock in its runtime directory. \
-Exits 0 on SIGINT/SIGTERM or after --sessions goodbyes.")]
+Exits 0 on SIGINT/SIGTERM or after --sessions goodbyes."
+)]
 pub struct Args {
     /// The daemon's events endpoint to connect to.
     #[arg(long, value_name = "ENDPOINT")]
@@ -17,7 +19,11 @@ pub struct Args {
     #[arg(long, value_name = "ENDPOINT")]
     commands: Option<String>,
     /// The simulated user: `healthy`, `mci` or a path to a user-model TOML file.
-    #[arg(long = "user-model", default_value = "healthy", value_name = "healthy|mci|PATH")]
+    #[arg(
+        long = "user-model",
+        default_value = "healthy",
+        value_name = "healthy|mci|PATH"
+    )]
     user_model: String,
     /// Time scale: every simulated duration is divided by N (heartbeats stay real-time).
     #[arg(long, default_value_t = 1.0, value_name = "N")]

@@ -35,12 +35,15 @@
 //!   reply is `ok`), queued ones are dropped (reply `ok = false`, error
 //!   `stopped`), running animations end (`ok`).
 //!
-//! Every command gets exactly one reply.
+//! Every command gets exactly one reply. Memory stays bounded whatever the
+//! daemon sends: at most [`MAX_QUEUED`] utterances wait (more are refused
+//! with `ok = false`, error `queue full`) and at most [`MAX_RECIPES`]
+//! recipe names are remembered.
 //!
 //! # The person
 //!
 //! Perception runs in frames of about 100 ms (scaled, with 10 % jitter, at
-//! most [`MIN_FRAME`] apart in real time so a high time scale cannot flood
+//! least [`MIN_FRAME`] apart in real time so a high time scale cannot flood
 //! the daemon): `FaceDetected` every other frame (`[]` during a dropout:
 //! about 2 % of the time the face is lost for about 0.5 s),
 //! `PeoplePerception/PeopleList` every 30 frames, and, while a question
@@ -100,6 +103,11 @@ pub const FRAME_S: f64 = 0.1;
 pub const MIN_FRAME: Duration = Duration::from_millis(10);
 /// Time (before scaling) to set a vocabulary or show a tablet page.
 pub const QUICK_S: f64 = 0.02;
+
+/// Most utterances waiting to be spoken.
+pub const MAX_QUEUED: usize = 256;
+/// Most recipe names looked up (loaded or not).
+pub const MAX_RECIPES: usize = 32;
 
 /// Probability per frame that a face dropout starts (about 2 % of the time
 /// lost with dropouts of about 0.5 s).
@@ -308,13 +316,21 @@ impl SimUser {
         let compiled = model.compile();
         let mut rng = Rng::seeded(seed);
         let hidden = level(compiled.initial(&mut rng));
-        let scale = if time_scale.is_finite() && time_scale > 0.0 { time_scale } else { 1.0 };
+        let scale = if time_scale.is_finite() && time_scale > 0.0 {
+            time_scale
+        } else {
+            1.0
+        };
         SimUser {
             model: model.clone(),
             compiled,
             rng,
             scale,
-            wall_base: if wall_base.is_finite() { wall_base } else { 0.0 },
+            wall_base: if wall_base.is_finite() {
+                wall_base
+            } else {
+                0.0
+            },
             clock: Duration::ZERO,
             started: false,
             seq: 0,
@@ -402,19 +418,38 @@ impl SimUser {
         match msg {
             DaemonMessage::Hello { protocol, software } => {
                 if *protocol != PROTOCOL_VERSION {
-                    warn!("daemon `{}` speaks protocol {protocol}, we speak {PROTOCOL_VERSION}", short(software, 60));
+                    warn!(
+                        "daemon `{}` speaks protocol {protocol}, we speak {PROTOCOL_VERSION}",
+                        short(software, 60)
+                    );
                 }
                 out.push(Self::hello());
-                self.event(&mut out, t, "PeoplePerception/PeopleList".into(), Value::Array(vec![Value::from(PERSON_ID)]));
+                self.event(
+                    &mut out,
+                    t,
+                    "PeoplePerception/PeopleList".into(),
+                    Value::Array(vec![Value::from(PERSON_ID)]),
+                );
             }
             DaemonMessage::Heartbeat { .. } => {}
-            DaemonMessage::Say { id, text, language, volume, speed, pitch, meta } => {
+            DaemonMessage::Say {
+                id,
+                text,
+                language,
+                volume,
+                speed,
+                pitch,
+                meta,
+            } => {
                 let lang = Language::from_code(language).unwrap_or_else(|| {
                     self.counters.unexpected += 1;
-                    warn!("say {id}: unknown language `{}`, taking Italian", short(language, 30));
+                    warn!(
+                        "say {id}: unknown language `{}`, taking Italian",
+                        short(language, 30)
+                    );
                     Language::It
                 });
-                self.on_say_received(t, meta.as_ref());
+                self.on_say_received(meta.as_ref());
                 let speech = Speech {
                     id: *id,
                     text: text.clone(),
@@ -427,22 +462,54 @@ impl SimUser {
                     received: t,
                     end: None,
                 };
-                self.queue.push_back(speech);
-                self.start_next_speech(t);
+                if self.queue.len() >= MAX_QUEUED {
+                    self.counters.unexpected += 1;
+                    warn!("say {id}: {MAX_QUEUED} utterances already waiting, refused");
+                    self.reply(
+                        &mut out,
+                        *id,
+                        false,
+                        Some("queue full".into()),
+                        Duration::ZERO,
+                    );
+                } else {
+                    self.queue.push_back(speech);
+                    self.start_next_speech(t);
+                }
             }
             DaemonMessage::Animate { id, animation, .. } => {
                 let d = 2.0 + 2.0 * self.rng.f64();
                 self.last_animation = Some(animation.clone());
-                self.schedule(t + self.scaled(d), Job::AnimationEnd { id: *id, received: t });
+                self.schedule(
+                    t + self.scaled(d),
+                    Job::AnimationEnd {
+                        id: *id,
+                        received: t,
+                    },
+                );
             }
-            DaemonMessage::SetVocabulary { id, words, word_spotting, language } => {
+            DaemonMessage::SetVocabulary {
+                id,
+                words,
+                word_spotting,
+                language,
+            } => {
                 if Language::from_code(language).is_none() {
                     self.counters.unexpected += 1;
-                    warn!("set_vocabulary {id}: unknown language `{}`", short(language, 30));
+                    warn!(
+                        "set_vocabulary {id}: unknown language `{}`",
+                        short(language, 30)
+                    );
                 }
                 self.vocabulary = words.clone();
                 self.word_spotting = *word_spotting;
-                self.schedule(t + self.scaled(QUICK_S), Job::Done { id: *id, received: t });
+                self.schedule(
+                    t + self.scaled(QUICK_S),
+                    Job::Done {
+                        id: *id,
+                        received: t,
+                    },
+                );
             }
             DaemonMessage::Tablet { id, text, image } => {
                 let shown = match (text, image) {
@@ -451,7 +518,13 @@ impl SimUser {
                     (None, None) => "(cleared)".to_string(),
                 };
                 self.transcript.push(format!("  [tablet] {shown}"));
-                self.schedule(t + self.scaled(QUICK_S), Job::Done { id: *id, received: t });
+                self.schedule(
+                    t + self.scaled(QUICK_S),
+                    Job::Done {
+                        id: *id,
+                        received: t,
+                    },
+                );
             }
             DaemonMessage::StopAll { id } => self.stop_all(*id, t, &mut out),
         }
@@ -481,15 +554,27 @@ impl SimUser {
         if !self.started {
             self.started = true;
             let t = self.clock;
-            self.event(out, t, "PeoplePerception/JustArrived".into(), Value::from(PERSON_ID));
-            self.event(out, t, "PeoplePerception/PeopleList".into(), Value::Array(vec![Value::from(PERSON_ID)]));
+            self.event(
+                out,
+                t,
+                "PeoplePerception/JustArrived".into(),
+                Value::from(PERSON_ID),
+            );
+            self.event(
+                out,
+                t,
+                "PeoplePerception/PeopleList".into(),
+                Value::Array(vec![Value::from(PERSON_ID)]),
+            );
             self.schedule(t, Job::Frame { n: 0 });
         }
         while let Some((&key, _)) = self.agenda.first_key_value() {
             if key.0 > self.clock {
                 break;
             }
-            let Some(job) = self.agenda.remove(&key) else { break };
+            let Some(job) = self.agenda.remove(&key) else {
+                break;
+            };
             self.run_job(key, job, out);
         }
     }
@@ -510,13 +595,26 @@ impl SimUser {
             Job::Done { id, received } | Job::AnimationEnd { id, received } => {
                 self.reply(out, id, true, None, t.saturating_sub(received));
             }
-            Job::Speak { token, hyps, truth, again } => {
+            Job::Speak {
+                token,
+                hyps,
+                truth,
+                again,
+            } => {
                 if token != self.token {
                     return;
                 }
                 self.speak(out, t, &hyps, truth);
                 if !again {
-                    self.schedule(t + self.scaled(REACTION_WAIT_S), Job::Speak { token, hyps, truth, again: true });
+                    self.schedule(
+                        t + self.scaled(REACTION_WAIT_S),
+                        Job::Speak {
+                            token,
+                            hyps,
+                            truth,
+                            again: true,
+                        },
+                    );
                 }
             }
             Job::Frame { n } => self.frame(t, n, out),
@@ -525,24 +623,46 @@ impl SimUser {
 
     // ---- the robot ---------------------------------------------------------
 
-    fn reply(&mut self, out: &mut Vec<ShimMessage>, id: u64, ok: bool, error: Option<String>, elapsed: Duration) {
+    fn reply(
+        &mut self,
+        out: &mut Vec<ShimMessage>,
+        id: u64,
+        ok: bool,
+        error: Option<String>,
+        elapsed: Duration,
+    ) {
         self.counters.replies += 1;
-        out.push(ShimMessage::Reply { id, ok, error, elapsed_ms: ms(elapsed) });
+        out.push(ShimMessage::Reply {
+            id,
+            ok,
+            error,
+            elapsed_ms: ms(elapsed),
+        });
     }
 
     fn event(&mut self, out: &mut Vec<ShimMessage>, t: Duration, key: String, value: Value) {
         self.counters.events += 1;
-        out.push(ShimMessage::Event { key, value, ts: self.ts(t) });
+        out.push(ShimMessage::Event {
+            key,
+            value,
+            ts: self.ts(t),
+        });
     }
 
     fn start_next_speech(&mut self, t: Duration) {
         if self.speaking.is_some() {
             return;
         }
-        let Some(mut s) = self.queue.pop_front() else { return };
+        let Some(mut s) = self.queue.pop_front() else {
+            return;
+        };
         let d = say_seconds(&s.text, s.speed);
         s.end = Some(self.schedule(t + self.scaled(d), Job::SpeechEnd));
-        let anim = s.animation.as_ref().map(|a| format!(" ({a})")).unwrap_or_default();
+        let anim = s
+            .animation
+            .as_ref()
+            .map(|a| format!(" ({a})"))
+            .unwrap_or_default();
         let text = spoken_text(&s.text);
         let stage = s.meta.as_ref().map(|m| m.stage.as_str()).unwrap_or("-");
         info!("Pepper says ({stage}): \"{text}\"");
@@ -561,11 +681,18 @@ impl SimUser {
             if let Some(k) = s.end {
                 self.agenda.remove(&k);
             }
-            self.transcript.push("  Pepper (stops speaking)".to_string());
+            self.transcript
+                .push("  Pepper (stops speaking)".to_string());
             self.reply(out, s.id, true, None, t.saturating_sub(s.received));
         }
         while let Some(s) = self.queue.pop_front() {
-            self.reply(out, s.id, false, Some("stopped".into()), t.saturating_sub(s.received));
+            self.reply(
+                out,
+                s.id,
+                false,
+                Some("stopped".into()),
+                t.saturating_sub(s.received),
+            );
         }
         let anims: Vec<Key> = self
             .agenda
@@ -587,7 +714,7 @@ impl SimUser {
     // ---- the person --------------------------------------------------------
 
     /// A `say` arrived: the person's context changes now (not when it is spoken).
-    fn on_say_received(&mut self, t: Duration, meta: Option<&Meta>) {
+    fn on_say_received(&mut self, meta: Option<&Meta>) {
         // Whatever the robot says next, an answer not yet given is dropped.
         self.token += 1;
         let Some(meta) = meta else { return };
@@ -601,7 +728,7 @@ impl SimUser {
             },
             "feedback" => {
                 self.active = None;
-                self.on_feedback(t, meta);
+                self.on_feedback(meta);
             }
             "resumed" => {}
             "greeting" => {
@@ -628,7 +755,11 @@ impl SimUser {
         }
         let l = self.hidden;
         let i = self.compiled.observe(l.index(), &mut self.rng);
-        let obs = Observation::from_index(i).unwrap_or(Observation { gaze: Gaze::Robot, smile: Smile::None, answer: Answer::Right });
+        let obs = Observation::from_index(i).unwrap_or(Observation {
+            gaze: Gaze::Robot,
+            smile: Smile::None,
+            answer: Answer::Right,
+        });
         let truth = Truth {
             session: self.session,
             question: q,
@@ -649,10 +780,13 @@ impl SimUser {
             if truth.right { "right" } else { "wrong" }
         ));
         self.truths.push(truth);
-        self.active = Some(Active { question: q, truth: self.truths.len() - 1 });
+        self.active = Some(Active {
+            question: q,
+            truth: self.truths.len() - 1,
+        });
     }
 
-    fn on_feedback(&mut self, _t: Duration, meta: &Meta) {
+    fn on_feedback(&mut self, meta: &Meta) {
         let Some(action) = meta.action.as_deref().and_then(Action::from_label) else {
             self.counters.unexpected += 1;
             warn!("feedback without a known `meta.action` ({:?})", meta.action);
@@ -660,17 +794,21 @@ impl SimUser {
         };
         let q = meta.question.map(|q| q as usize);
         let session = self.session;
-        if let Some(tr) = self
-            .truths
-            .iter_mut()
-            .rev()
-            .find(|tr| tr.session == session && Some(tr.question) == q && tr.action_after.is_none())
+        if let Some(tr) =
+            self.truths.iter_mut().rev().find(|tr| {
+                tr.session == session && Some(tr.question) == q && tr.action_after.is_none()
+            })
         {
             tr.action_after = Some(action);
         }
         let before = self.hidden;
-        self.hidden = level(self.compiled.transition(before.index(), action.index(), &mut self.rng));
-        self.transcript.push(format!("  -- {action}: user {before} -> {}", self.hidden));
+        self.hidden = level(self.compiled.transition(
+            before.index(),
+            action.index(),
+            &mut self.rng,
+        ));
+        self.transcript
+            .push(format!("  -- {action}: user {before} -> {}", self.hidden));
     }
 
     /// An utterance was spoken to its end.
@@ -682,7 +820,11 @@ impl SimUser {
                 if meta.question.map(|q| q as usize) != Some(a.question) {
                     return;
                 }
-                let l = self.truths.get(a.truth).map(|tr| tr.hidden).unwrap_or(self.hidden);
+                let l = self
+                    .truths
+                    .get(a.truth)
+                    .map(|tr| tr.hidden)
+                    .unwrap_or(self.hidden);
                 if self.rng.chance(self.model.response.silent.get(l)) {
                     self.counters.silences += 1;
                     info!("user stays silent");
@@ -695,9 +837,18 @@ impl SimUser {
                 let d = -(mean / 2.0) * ((1.0 - u1).ln() + (1.0 - u2).ln());
                 let d = d.clamp(MIN_DELAY_S, (MAX_DELAY_FACTOR * mean).max(MIN_DELAY_S));
                 let right = self.truths.get(a.truth).map(|tr| tr.right).unwrap_or(true);
-                let hyps = self.answer_hypotheses(meta.recipe.as_deref(), a.question, right, s.language);
+                let hyps =
+                    self.answer_hypotheses(meta.recipe.as_deref(), a.question, right, s.language);
                 let token = self.token;
-                self.schedule(t + self.scaled(d), Job::Speak { token, hyps, truth: Some(a.truth), again: false });
+                self.schedule(
+                    t + self.scaled(d),
+                    Job::Speak {
+                        token,
+                        hyps,
+                        truth: Some(a.truth),
+                        again: false,
+                    },
+                );
             }
             "ready" => {
                 let yes = match s.language {
@@ -707,7 +858,15 @@ impl SimUser {
                 let conf = self.confidence();
                 let d = 0.8 + 1.2 * self.rng.f64();
                 let token = self.token;
-                self.schedule(t + self.scaled(d), Job::Speak { token, hyps: vec![(yes.to_string(), conf)], truth: None, again: false });
+                self.schedule(
+                    t + self.scaled(d),
+                    Job::Speak {
+                        token,
+                        hyps: vec![(yes.to_string(), conf)],
+                        truth: None,
+                        again: false,
+                    },
+                );
             }
             "goodbye" => self.counters.goodbyes += 1,
             _ => {}
@@ -715,15 +874,23 @@ impl SimUser {
     }
 
     fn confidence(&mut self) -> f64 {
-        self.rng.normal(self.model.response.asr_confidence, 0.1).clamp(0.05, 0.99)
+        self.rng
+            .normal(self.model.response.asr_confidence, 0.1)
+            .clamp(0.05, 0.99)
     }
 
     fn recipe(&mut self, id: &str) -> Option<&Recipe> {
         if !self.recipes.contains_key(id) {
+            if self.recipes.len() >= MAX_RECIPES {
+                return None;
+            }
             let r = match Recipe::resolve(id) {
                 Ok(r) => Some(r),
                 Err(e) => {
-                    warn!("cannot load recipe `{}` to know the answers: {e}", short(id, 64));
+                    warn!(
+                        "cannot load recipe `{}` to know the answers: {e}",
+                        short(id, 64)
+                    );
                     None
                 }
             };
@@ -740,9 +907,22 @@ impl SimUser {
     }
 
     /// The recognised hypotheses for an answer to question `q`, best first.
-    fn answer_hypotheses(&mut self, recipe: Option<&str>, q: usize, right: bool, lang: Language) -> Vec<(String, f64)> {
-        let vocab: BTreeSet<String> = self.vocabulary.iter().map(|w| answer::normalize(w)).collect();
-        let question = recipe.and_then(|id| self.recipe(id)).and_then(|r| r.questions.get(q)).cloned();
+    fn answer_hypotheses(
+        &mut self,
+        recipe: Option<&str>,
+        q: usize,
+        right: bool,
+        lang: Language,
+    ) -> Vec<(String, f64)> {
+        let vocab: BTreeSet<String> = self
+            .vocabulary
+            .iter()
+            .map(|w| answer::normalize(w))
+            .collect();
+        let question = recipe
+            .and_then(|id| self.recipe(id))
+            .and_then(|r| r.questions.get(q))
+            .cloned();
         let phrase = match &question {
             Some(question) => {
                 let n = question.choices.len();
@@ -757,7 +937,11 @@ impl SimUser {
                     }
                 };
                 let phrases = question.option_phrases(option, lang);
-                let heard: Vec<String> = phrases.iter().filter(|p| vocab.contains(&answer::normalize(p))).cloned().collect();
+                let heard: Vec<String> = phrases
+                    .iter()
+                    .filter(|p| vocab.contains(&answer::normalize(p)))
+                    .cloned()
+                    .collect();
                 let pool = if heard.is_empty() { phrases } else { heard };
                 self.pick(&pool).cloned()
             }
@@ -774,7 +958,12 @@ impl SimUser {
         let conf = self.confidence();
         let mut hyps = vec![(phrase.clone(), conf)];
         if self.rng.chance(0.3) {
-            let others: Vec<String> = self.vocabulary.iter().filter(|w| **w != phrase).cloned().collect();
+            let others: Vec<String> = self
+                .vocabulary
+                .iter()
+                .filter(|w| **w != phrase)
+                .cloned()
+                .collect();
             if let Some(w) = self.pick(&others).cloned() {
                 let c = conf * (0.4 + 0.4 * self.rng.f64());
                 hyps.push((w, c));
@@ -783,16 +972,27 @@ impl SimUser {
         hyps
     }
 
-    fn speak(&mut self, out: &mut Vec<ShimMessage>, t: Duration, hyps: &[(String, f64)], truth: Option<usize>) {
+    fn speak(
+        &mut self,
+        out: &mut Vec<ShimMessage>,
+        t: Duration,
+        hyps: &[(String, f64)],
+        truth: Option<usize>,
+    ) {
         let mut value = Vec::with_capacity(hyps.len() * 2);
         for (p, c) in hyps {
-            let p = if self.word_spotting { format!("<...> {p} <...>") } else { p.clone() };
+            let p = if self.word_spotting {
+                format!("<...> {p} <...>")
+            } else {
+                p.clone()
+            };
             value.push(Value::from(p));
             value.push(Value::from(*c));
         }
         if let Some((p, c)) = hyps.first() {
             info!("user says \"{p}\" (conf {c:.2})");
-            self.transcript.push(format!("  User  : \"{}\" (conf {c:.2})", short(p, 60)));
+            self.transcript
+                .push(format!("  User  : \"{}\" (conf {c:.2})", short(p, 60)));
         }
         if let Some(tr) = truth.and_then(|i| self.truths.get_mut(i)) {
             tr.answered = true;
@@ -825,14 +1025,27 @@ impl SimUser {
             return;
         }
         let lost = self.in_dropout(t);
-        if n % 2 == 0 {
-            let v = if lost { Value::Array(Vec::new()) } else { self.face_value(self.ts(t)) };
+        if n.is_multiple_of(2) {
+            let v = if lost {
+                Value::Array(Vec::new())
+            } else {
+                self.face_value(self.ts(t))
+            };
             self.event(out, t, "FaceDetected".into(), v);
         }
-        if n % PEOPLE_EVERY == 0 {
-            self.event(out, t, "PeoplePerception/PeopleList".into(), Value::Array(vec![Value::from(PERSON_ID)]));
+        if n.is_multiple_of(PEOPLE_EVERY) {
+            self.event(
+                out,
+                t,
+                "PeoplePerception/PeopleList".into(),
+                Value::Array(vec![Value::from(PERSON_ID)]),
+            );
         }
-        let shown = self.active.as_ref().and_then(|a| self.truths.get(a.truth)).map(|tr| (tr.gaze, tr.smile));
+        let shown = self
+            .active
+            .as_ref()
+            .and_then(|a| self.truths.get(a.truth))
+            .map(|tr| (tr.gaze, tr.smile));
         if let (Some((gaze, smile)), false) = (shown, lost) {
             let g = if self.rng.chance(SHOWN_SHARE) {
                 gaze
@@ -842,20 +1055,51 @@ impl SimUser {
             let (cy, cp) = gaze_center(g);
             let yaw = self.rng.normal(cy, GAZE_NOISE_SD).clamp(-3.1, 3.1);
             let pitch = self.rng.normal(cp, GAZE_NOISE_SD).clamp(-3.1, 3.1);
-            let score = if g == Gaze::Robot { self.rng.normal(0.85, 0.07) } else { self.rng.normal(0.15, 0.08) };
+            let score = if g == Gaze::Robot {
+                self.rng.normal(0.85, 0.07)
+            } else {
+                self.rng.normal(0.15, 0.08)
+            };
             let score = score.clamp(0.0, 1.0);
-            self.event(out, t, person_key("GazeDirection"), Value::Array(vec![yaw.into(), pitch.into()]));
-            self.event(out, t, person_key("IsLookingAtRobot"), Value::from(score >= 0.7));
-            self.event(out, t, person_key("LookingAtRobotScore"), Value::from(score));
+            self.event(
+                out,
+                t,
+                person_key("GazeDirection"),
+                Value::Array(vec![yaw.into(), pitch.into()]),
+            );
+            self.event(
+                out,
+                t,
+                person_key("IsLookingAtRobot"),
+                Value::from(score >= 0.7),
+            );
+            self.event(
+                out,
+                t,
+                person_key("LookingAtRobotScore"),
+                Value::from(score),
+            );
             if n % 2 == 1 {
-                let s = if self.rng.chance(0.9) { smile } else { lower(smile) };
-                let degree = self.rng.normal(smile_center(s), SMILE_NOISE_SD).clamp(0.0, 1.0);
+                let s = if self.rng.chance(0.9) {
+                    smile
+                } else {
+                    lower(smile)
+                };
+                let degree = self
+                    .rng
+                    .normal(smile_center(s), SMILE_NOISE_SD)
+                    .clamp(0.0, 1.0);
                 let confidence = if self.rng.chance(0.08) {
                     0.1 + 0.25 * self.rng.f64()
                 } else {
                     self.rng.normal(0.8, 0.06).clamp(0.0, 1.0)
                 };
-                self.event(out, t, person_key("SmileProperties"), Value::Array(vec![degree.into(), confidence.into()]));
+                self.event(
+                    out,
+                    t,
+                    person_key("SmileProperties"),
+                    Value::Array(vec![degree.into(), confidence.into()]),
+                );
             }
         }
         let jitter = 0.9 + 0.2 * self.rng.f64();
@@ -871,9 +1115,25 @@ impl SimUser {
         let beta = self.rng.normal(-0.05, 0.03);
         let size = self.rng.normal(0.2, 0.01).clamp(0.05, 0.5);
         let pts = |k: usize, x: f64, y: f64| -> Value {
-            Value::Array((0..k).map(|i| Value::from(if i % 2 == 0 { x + 0.01 * i as f64 } else { y - 0.005 * i as f64 })).collect())
+            Value::Array(
+                (0..k)
+                    .map(|i| {
+                        Value::from(if i % 2 == 0 {
+                            x + 0.01 * i as f64
+                        } else {
+                            y - 0.005 * i as f64
+                        })
+                    })
+                    .collect(),
+            )
         };
-        let shape = Value::Array(vec![Value::from(0), alpha.into(), beta.into(), size.into(), size.into()]);
+        let shape = Value::Array(vec![
+            Value::from(0),
+            alpha.into(),
+            beta.into(),
+            size.into(),
+            size.into(),
+        ]);
         let extra = Value::Array(vec![
             Value::from(3),
             Value::from(0.0),
@@ -887,7 +1147,14 @@ impl SimUser {
         ]);
         let face = Value::Array(vec![shape, extra]);
         let reco = Value::Array(vec![Value::from(0), Value::Array(Vec::new())]);
-        let pose = |z: f64| Value::Array([0.05, 0.0, z, 0.0, 0.12, 0.0].iter().map(|v| Value::from(*v)).collect());
+        let pose = |z: f64| {
+            Value::Array(
+                [0.05, 0.0, z, 0.0, 0.12, 0.0]
+                    .iter()
+                    .map(|v| Value::from(*v))
+                    .collect(),
+            )
+        };
         Value::Array(vec![
             Value::Array(vec![Value::from(sec as i64), Value::from(usec)]),
             Value::Array(vec![face, reco]),
@@ -897,7 +1164,6 @@ impl SimUser {
         ])
     }
 }
-
 
 #[cfg(test)]
 mod tests {
@@ -914,7 +1180,11 @@ mod tests {
     /// The healthy model, never silent.
     fn talkative() -> UserModel {
         let mut m = healthy();
-        m.response.silent = PerLevel { low: 0.0, medium: 0.0, high: 0.0 };
+        m.response.silent = PerLevel {
+            low: 0.0,
+            medium: 0.0,
+            high: 0.0,
+        };
         m
     }
 
@@ -932,7 +1202,15 @@ mod tests {
     }
 
     fn say(id: u64, text: &str, speed: u16, meta: Option<Meta>) -> DaemonMessage {
-        DaemonMessage::Say { id, text: text.into(), language: "Italian".into(), volume: 80, speed, pitch: 100, meta }
+        DaemonMessage::Say {
+            id,
+            text: text.into(),
+            language: "Italian".into(),
+            volume: 80,
+            speed,
+            pitch: 100,
+            meta,
+        }
     }
 
     fn ms_(n: u64) -> Duration {
@@ -959,7 +1237,9 @@ mod tests {
     fn replies(log: &[(Duration, ShimMessage)]) -> Vec<(Duration, u64, bool, f64)> {
         log.iter()
             .filter_map(|(t, m)| match m {
-                ShimMessage::Reply { id, ok, elapsed_ms, .. } => Some((*t, *id, *ok, *elapsed_ms)),
+                ShimMessage::Reply {
+                    id, ok, elapsed_ms, ..
+                } => Some((*t, *id, *ok, *elapsed_ms)),
                 _ => None,
             })
             .collect()
@@ -972,7 +1252,9 @@ mod tests {
                     let v = value.as_array()?;
                     let hyps = v
                         .chunks(2)
-                        .filter_map(|c| Some((c.first()?.as_str()?.to_string(), c.get(1)?.as_f64()? as f32)))
+                        .filter_map(|c| {
+                            Some((c.first()?.as_str()?.to_string(), c.get(1)?.as_f64()? as f32))
+                        })
                         .collect();
                     Some((*t, hyps))
                 }
@@ -988,26 +1270,83 @@ mod tests {
         run(&mut s, ms_(0), ms_(0), &mut log);
         let short_text = "Ciao!";
         let long_text = "Domanda uno: quale ingrediente si usa per primo, aglio oppure olio?";
-        cmd(&mut s, DaemonMessage::SetVocabulary { id: 1, language: "Italian".into(), words: vec!["aglio".into()], word_spotting: false }, ms_(0), &mut log);
-        cmd(&mut s, DaemonMessage::Animate { id: 2, animation: "animations/Stand/Gestures/Hey_1".into(), kind: AnimationKind::Path, meta: None }, ms_(0), &mut log);
-        cmd(&mut s, say(3, short_text, 100, meta("greeting", None, None)), ms_(0), &mut log);
+        cmd(
+            &mut s,
+            DaemonMessage::SetVocabulary {
+                id: 1,
+                language: "Italian".into(),
+                words: vec!["aglio".into()],
+                word_spotting: false,
+            },
+            ms_(0),
+            &mut log,
+        );
+        cmd(
+            &mut s,
+            DaemonMessage::Animate {
+                id: 2,
+                animation: "animations/Stand/Gestures/Hey_1".into(),
+                kind: AnimationKind::Path,
+                meta: None,
+            },
+            ms_(0),
+            &mut log,
+        );
+        cmd(
+            &mut s,
+            say(3, short_text, 100, meta("greeting", None, None)),
+            ms_(0),
+            &mut log,
+        );
         // Arrives while the first is spoken: queued.
-        cmd(&mut s, say(4, long_text, 100, meta("question", Some(0), None)), ms_(10), &mut log);
+        cmd(
+            &mut s,
+            say(4, long_text, 100, meta("question", Some(0), None)),
+            ms_(10),
+            &mut log,
+        );
         run(&mut s, ms_(1), ms_(8000), &mut log);
-        cmd(&mut s, say(5, long_text, 200, meta("feedback", Some(0), Some("neutral"))), ms_(8000), &mut log);
+        cmd(
+            &mut s,
+            say(
+                5,
+                long_text,
+                200,
+                meta("feedback", Some(0), Some("neutral")),
+            ),
+            ms_(8000),
+            &mut log,
+        );
         run(&mut s, ms_(8001), ms_(14000), &mut log);
         let r = replies(&log);
-        let at = |id: u64| r.iter().find(|x| x.1 == id).copied().unwrap_or_else(|| panic!("no reply to {id}: {r:?}"));
+        let at = |id: u64| {
+            r.iter()
+                .find(|x| x.1 == id)
+                .copied()
+                .unwrap_or_else(|| panic!("no reply to {id}: {r:?}"))
+        };
         for id in 1..=5 {
-            assert_eq!(r.iter().filter(|x| x.1 == id).count(), 1, "exactly one reply to {id}");
+            assert_eq!(
+                r.iter().filter(|x| x.1 == id).count(),
+                1,
+                "exactly one reply to {id}"
+            );
         }
         let ns = short_text.chars().count() as f64;
         let nl = long_text.chars().count() as f64;
         assert!((at(1).3 - 20.0).abs() < 1e-6, "vocabulary {:?}", at(1));
-        assert!((2000.0..=4000.0).contains(&at(2).3), "animation {:?}", at(2));
+        assert!(
+            (2000.0..=4000.0).contains(&at(2).3),
+            "animation {:?}",
+            at(2)
+        );
         assert!((at(3).3 - ns * 65.0).abs() < 1e-6, "{:?}", at(3));
         // The queued utterance starts when the first ends.
-        assert!((at(4).3 - ((ns + nl) * 65.0 - 10.0)).abs() < 1e-6, "{:?}", at(4));
+        assert!(
+            (at(4).3 - ((ns + nl) * 65.0 - 10.0)).abs() < 1e-6,
+            "{:?}",
+            at(4)
+        );
         // Twice the speed, half the time.
         assert!((at(5).3 - nl * 65.0 / 2.0).abs() < 1e-6, "{:?}", at(5));
         assert!(at(5).0.as_secs_f64() * 1000.0 >= 8000.0 + nl * 32.5);
@@ -1026,20 +1365,65 @@ mod tests {
     fn stop_all_cuts_the_speech_and_every_command_gets_one_reply() {
         let mut s = SimUser::new(&talkative(), 1, 1.0, 0.0);
         let mut log = Vec::new();
-        cmd(&mut s, say(1, &"parola ".repeat(40), 100, meta("instruction", None, None)), ms_(0), &mut log);
+        cmd(
+            &mut s,
+            say(
+                1,
+                &"parola ".repeat(40),
+                100,
+                meta("instruction", None, None),
+            ),
+            ms_(0),
+            &mut log,
+        );
         cmd(&mut s, say(2, "dopo", 100, None), ms_(0), &mut log);
-        cmd(&mut s, DaemonMessage::Animate { id: 3, animation: "x".into(), kind: AnimationKind::Tag, meta: None }, ms_(0), &mut log);
+        cmd(
+            &mut s,
+            DaemonMessage::Animate {
+                id: 3,
+                animation: "x".into(),
+                kind: AnimationKind::Tag,
+                meta: None,
+            },
+            ms_(0),
+            &mut log,
+        );
         run(&mut s, ms_(0), ms_(1000), &mut log);
         assert!(replies(&log).is_empty());
-        cmd(&mut s, DaemonMessage::StopAll { id: 4 }, ms_(1000), &mut log);
+        cmd(
+            &mut s,
+            DaemonMessage::StopAll { id: 4 },
+            ms_(1000),
+            &mut log,
+        );
         let r = replies(&log);
         assert_eq!(r.len(), 4, "{r:?}");
         assert!(r.iter().all(|x| x.0 == ms_(1000)), "all at once: {r:?}");
-        assert!(r.iter().any(|x| x.1 == 1 && x.2 && (x.3 - 1000.0).abs() < 1e-6), "cut say ok: {r:?}");
-        assert!(r.iter().any(|x| x.1 == 2 && !x.2), "queued say dropped: {r:?}");
+        assert!(
+            r.iter()
+                .any(|x| x.1 == 1 && x.2 && (x.3 - 1000.0).abs() < 1e-6),
+            "cut say ok: {r:?}"
+        );
+        assert!(
+            r.iter().any(|x| x.1 == 2 && !x.2),
+            "queued say dropped: {r:?}"
+        );
         assert!(r.iter().any(|x| x.1 == 4 && x.2 && x.3 == 0.0));
         run(&mut s, ms_(1001), ms_(60_000), &mut log);
         assert_eq!(replies(&log).len(), 4, "nothing replied twice");
+
+        // A flood of utterances is bounded; each still gets one reply.
+        let mut log = Vec::new();
+        for id in 100..(100 + MAX_QUEUED as u64 + 50) {
+            cmd(&mut s, say(id, "ciao", 100, None), ms_(60_000), &mut log);
+        }
+        let refused = replies(&log).iter().filter(|x| !x.2).count();
+        assert_eq!(
+            refused, 49,
+            "one speaks, {MAX_QUEUED} wait, the rest are refused"
+        );
+        run(&mut s, ms_(60_000), ms_(140_000), &mut log);
+        assert_eq!(replies(&log).len(), MAX_QUEUED + 50);
     }
 
     /// The gaze class of one sample, by the estimator's thresholds.
@@ -1073,22 +1457,37 @@ mod tests {
 
     fn pair(v: &Value) -> (f64, f64) {
         let a = v.as_array().expect("an array");
-        (a[0].as_f64().expect("number"), a[1].as_f64().expect("number"))
+        (
+            a[0].as_f64().expect("number"),
+            a[1].as_f64().expect("number"),
+        )
     }
 
     #[test]
     fn perception_shows_the_drawn_classes() {
         let mut s = SimUser::new(&talkative(), 11, 1.0, 1.7e9);
-        let mut perception = crate::perception::Perception::new(crate::perception::PerceptionConfig::default());
+        let mut perception =
+            crate::perception::Perception::new(crate::perception::PerceptionConfig::default());
         let mut t = ms_(0);
-        let (mut matched_gaze, mut matched_smile, mut estimator_gaze, mut estimator_smile) = (0, 0, 0, 0);
+        let (mut matched_gaze, mut matched_smile, mut estimator_gaze, mut estimator_smile) =
+            (0, 0, 0, 0);
         let (mut shown, mut samples) = (0usize, 0usize);
         let questions = 60;
         for k in 0..questions {
             let q = (k % 8) as u32;
             let mut log = Vec::new();
             perception.begin_window(t);
-            cmd(&mut s, say(2 * k as u64 + 1, "Quale ingrediente viene prima?", 100, meta("question", Some(q), None)), t, &mut log);
+            cmd(
+                &mut s,
+                say(
+                    2 * k as u64 + 1,
+                    "Quale ingrediente viene prima?",
+                    100,
+                    meta("question", Some(q), None),
+                ),
+                t,
+                &mut log,
+            );
             let end = t + ms_(4000);
             let mut counts_g = [0usize; 5];
             let mut counts_s = [0usize; 3];
@@ -1099,7 +1498,7 @@ mod tests {
                     }
                     log.push((t, m));
                 }
-                if t.as_millis() % 100 == 0 {
+                if t.as_millis().is_multiple_of(100) {
                     perception.sample(t);
                 }
                 t += ms_(1);
@@ -1132,7 +1531,9 @@ mod tests {
                     }
                 }
             }
-            let majority = (0..5).max_by_key(|i| (counts_g[*i], std::cmp::Reverse(*i))).and_then(Gaze::from_index);
+            let majority = (0..5)
+                .max_by_key(|i| (counts_g[*i], std::cmp::Reverse(*i)))
+                .and_then(Gaze::from_index);
             matched_gaze += usize::from(majority == Some(truth.gaze));
             let n: usize = counts_s.iter().sum();
             let smile = if counts_s[2] as f64 >= 0.2 * n as f64 {
@@ -1146,14 +1547,39 @@ mod tests {
             estimator_gaze += usize::from(summary.gaze == truth.gaze);
             estimator_smile += usize::from(summary.smile == truth.smile);
             let action = ["enthusiastic", "neutral", "stimulating"][k % 3];
-            cmd(&mut s, say(2 * k as u64 + 2, "Bene.", 100, meta("feedback", Some(q), Some(action))), t, &mut log);
+            cmd(
+                &mut s,
+                say(
+                    2 * k as u64 + 2,
+                    "Bene.",
+                    100,
+                    meta("feedback", Some(q), Some(action)),
+                ),
+                t,
+                &mut log,
+            );
         }
         let share = shown as f64 / samples as f64;
-        assert!((0.72..0.9).contains(&share), "drawn class in {share:.3} of the samples");
-        assert!(matched_gaze >= questions * 95 / 100, "gaze matched {matched_gaze}/{questions}");
-        assert!(matched_smile >= questions * 95 / 100, "smile matched {matched_smile}/{questions}");
-        assert!(estimator_gaze >= questions * 9 / 10, "estimator gaze {estimator_gaze}/{questions}");
-        assert!(estimator_smile >= questions * 9 / 10, "estimator smile {estimator_smile}/{questions}");
+        assert!(
+            (0.72..0.9).contains(&share),
+            "drawn class in {share:.3} of the samples"
+        );
+        assert!(
+            matched_gaze >= questions * 95 / 100,
+            "gaze matched {matched_gaze}/{questions}"
+        );
+        assert!(
+            matched_smile >= questions * 95 / 100,
+            "smile matched {matched_smile}/{questions}"
+        );
+        assert!(
+            estimator_gaze >= questions * 9 / 10,
+            "estimator gaze {estimator_gaze}/{questions}"
+        );
+        assert!(
+            estimator_smile >= questions * 9 / 10,
+            "estimator smile {estimator_smile}/{questions}"
+        );
         let classes: BTreeSet<Gaze> = s.truth().iter().map(|t| t.gaze).collect();
         assert!(classes.len() >= 3, "varied gaze classes: {classes:?}");
     }
@@ -1173,16 +1599,42 @@ mod tests {
             let question = &r.questions[q];
             let mut log = Vec::new();
             id += 1;
-            cmd(&mut s, DaemonMessage::SetVocabulary { id, language: "Italian".into(), words: question.vocabulary(Language::It), word_spotting: k % 2 == 0 }, t, &mut log);
+            cmd(
+                &mut s,
+                DaemonMessage::SetVocabulary {
+                    id,
+                    language: "Italian".into(),
+                    words: question.vocabulary(Language::It),
+                    word_spotting: k % 2 == 0,
+                },
+                t,
+                &mut log,
+            );
             id += 1;
             let qid = id;
-            cmd(&mut s, say(qid, question.prompt(Language::It), 100, meta("question", Some(q as u32), None)), t, &mut log);
+            cmd(
+                &mut s,
+                say(
+                    qid,
+                    question.prompt(Language::It),
+                    100,
+                    meta("question", Some(q as u32), None),
+                ),
+                t,
+                &mut log,
+            );
             let truth = s.truth().last().cloned().expect("truth");
             let mean = model.response.delay_s.get(truth.hidden);
-            let end = t + secs((say_seconds(question.prompt(Language::It), 100) + MAX_DELAY_FACTOR * mean + 0.1) / scale);
+            let end = t + secs(
+                (say_seconds(question.prompt(Language::It), 100) + MAX_DELAY_FACTOR * mean + 0.1)
+                    / scale,
+            );
             run(&mut s, t, end, &mut log);
             t = end + ms_(1);
-            let reply = replies(&log).into_iter().find(|x| x.1 == qid).expect("question replied");
+            let reply = replies(&log)
+                .into_iter()
+                .find(|x| x.1 == qid)
+                .expect("question replied");
             let w = words(&log);
             // The answer, and perhaps its repeat when nobody reacted.
             assert!(w.len() <= 2, "{w:?}");
@@ -1194,13 +1646,23 @@ mod tests {
                 Some((at, hyps)) => {
                     assert!(*at >= reply.0, "answer before the question ended");
                     let d = at.saturating_sub(reply.0).as_secs_f64() * scale;
-                    assert!(d >= MIN_DELAY_S - 0.011 && d <= MAX_DELAY_FACTOR * mean + 0.011, "delay {d} for mean {mean}");
+                    assert!(
+                        d >= MIN_DELAY_S - 0.011 && d <= MAX_DELAY_FACTOR * mean + 0.011,
+                        "delay {d} for mean {mean}"
+                    );
                     let chosen = answer::match_answer(question, Language::It, hyps, 0.0);
                     if truth.right {
-                        assert_eq!(chosen, Some(question.correct), "{hyps:?} should name the right option");
+                        assert_eq!(
+                            chosen,
+                            Some(question.correct),
+                            "{hyps:?} should name the right option"
+                        );
                         rights += 1;
                     } else {
-                        assert!(chosen.is_some() && chosen != Some(question.correct), "{hyps:?} should name a wrong option");
+                        assert!(
+                            chosen.is_some() && chosen != Some(question.correct),
+                            "{hyps:?} should name a wrong option"
+                        );
                         wrongs += 1;
                     }
                     let c = hyps[0].1;
@@ -1209,9 +1671,22 @@ mod tests {
                 }
             }
             id += 1;
-            cmd(&mut s, say(id, "Ok.", 100, meta("feedback", Some(q as u32), Some("stimulating"))), t, &mut log);
+            cmd(
+                &mut s,
+                say(
+                    id,
+                    "Ok.",
+                    100,
+                    meta("feedback", Some(q as u32), Some("stimulating")),
+                ),
+                t,
+                &mut log,
+            );
         }
-        assert!(rights > wrongs && wrongs > 0, "rights {rights} wrongs {wrongs}");
+        assert!(
+            rights > wrongs && wrongs > 0,
+            "rights {rights} wrongs {wrongs}"
+        );
         assert!(silences < n / 5, "silences {silences}");
     }
 
@@ -1219,26 +1694,60 @@ mod tests {
     fn an_ignored_answer_is_said_again_once_and_ready_is_answered_yes() {
         let mut s = SimUser::new(&talkative(), 3, 1.0, 0.0);
         let mut log = Vec::new();
-        cmd(&mut s, DaemonMessage::SetVocabulary { id: 1, language: "Italian".into(), words: answer::yes_no_vocabulary(Language::It), word_spotting: true }, ms_(0), &mut log);
-        cmd(&mut s, say(2, "Sei pronto?", 100, meta("ready", None, None)), ms_(0), &mut log);
+        cmd(
+            &mut s,
+            DaemonMessage::SetVocabulary {
+                id: 1,
+                language: "Italian".into(),
+                words: answer::yes_no_vocabulary(Language::It),
+                word_spotting: true,
+            },
+            ms_(0),
+            &mut log,
+        );
+        cmd(
+            &mut s,
+            say(2, "Sei pronto?", 100, meta("ready", None, None)),
+            ms_(0),
+            &mut log,
+        );
         run(&mut s, ms_(0), ms_(20_000), &mut log);
         let w = words(&log);
         assert_eq!(w.len(), 2, "said again once when nobody reacts: {w:?}");
-        assert_eq!(answer::yes_no(Language::It, &w[0].1, 0.4), Some(true), "{w:?}");
+        assert_eq!(
+            answer::yes_no(Language::It, &w[0].1, 0.4),
+            Some(true),
+            "{w:?}"
+        );
         let gap = w[1].0.saturating_sub(w[0].0).as_secs_f64();
         assert!((gap - REACTION_WAIT_S).abs() < 0.002, "{gap}");
 
         // A reaction in time: no repeat.
         let mut s = SimUser::new(&talkative(), 3, 1.0, 0.0);
         let mut log = Vec::new();
-        cmd(&mut s, say(1, "Sei pronto?", 100, meta("ready", None, None)), ms_(0), &mut log);
+        cmd(
+            &mut s,
+            say(1, "Sei pronto?", 100, meta("ready", None, None)),
+            ms_(0),
+            &mut log,
+        );
         let mut t = ms_(0);
         while words(&log).is_empty() {
             t += ms_(1);
             run(&mut s, t, t, &mut log);
             assert!(t < ms_(10_000));
         }
-        cmd(&mut s, say(2, "Benissimo, cominciamo.", 100, meta("instruction", None, None)), t + ms_(500), &mut log);
+        cmd(
+            &mut s,
+            say(
+                2,
+                "Benissimo, cominciamo.",
+                100,
+                meta("instruction", None, None),
+            ),
+            t + ms_(500),
+            &mut log,
+        );
         run(&mut s, t + ms_(500), ms_(20_000), &mut log);
         assert_eq!(words(&log).len(), 1);
     }
@@ -1249,26 +1758,81 @@ mod tests {
         let mut log = Vec::new();
         let mut t = ms_(0);
         let mut id = 0;
-        let mut next = |s: &mut SimUser, m: DaemonMessage, t: &mut Duration, log: &mut Vec<_>| {
+        let next = |s: &mut SimUser, m: DaemonMessage, t: &mut Duration, log: &mut Vec<_>| {
             cmd(s, m, *t, log);
             let to = *t + ms_(1500);
             run(s, *t, to, log);
             *t = to + ms_(1);
         };
         id += 1;
-        next(&mut s, say(id, "Ciao! Io sono Pepper.", 100, meta("greeting", None, None)), &mut t, &mut log);
+        next(
+            &mut s,
+            say(
+                id,
+                "Ciao! Io sono Pepper.",
+                100,
+                meta("greeting", None, None),
+            ),
+            &mut t,
+            &mut log,
+        );
         id += 1;
-        next(&mut s, say(id, "Sei pronto?", 100, meta("ready", None, None)), &mut t, &mut log);
+        next(
+            &mut s,
+            say(id, "Sei pronto?", 100, meta("ready", None, None)),
+            &mut t,
+            &mut log,
+        );
         for q in 0..4 {
             id += 1;
             let question = &r.questions[q];
-            next(&mut s, DaemonMessage::SetVocabulary { id, language: "Italian".into(), words: question.vocabulary(Language::It), word_spotting: true }, &mut t, &mut log);
+            next(
+                &mut s,
+                DaemonMessage::SetVocabulary {
+                    id,
+                    language: "Italian".into(),
+                    words: question.vocabulary(Language::It),
+                    word_spotting: true,
+                },
+                &mut t,
+                &mut log,
+            );
             id += 1;
-            next(&mut s, DaemonMessage::Animate { id, animation: "animations/Stand/Gestures/Explain_1".into(), kind: AnimationKind::Path, meta: None }, &mut t, &mut log);
+            next(
+                &mut s,
+                DaemonMessage::Animate {
+                    id,
+                    animation: "animations/Stand/Gestures/Explain_1".into(),
+                    kind: AnimationKind::Path,
+                    meta: None,
+                },
+                &mut t,
+                &mut log,
+            );
             id += 1;
-            next(&mut s, say(id, question.prompt(Language::It), 110, meta("question", Some(q as u32), None)), &mut t, &mut log);
+            next(
+                &mut s,
+                say(
+                    id,
+                    question.prompt(Language::It),
+                    110,
+                    meta("question", Some(q as u32), None),
+                ),
+                &mut t,
+                &mut log,
+            );
             id += 1;
-            next(&mut s, say(id, "Bravo!", 120, meta("feedback", Some(q as u32), Some("enthusiastic"))), &mut t, &mut log);
+            next(
+                &mut s,
+                say(
+                    id,
+                    "Bravo!",
+                    120,
+                    meta("feedback", Some(q as u32), Some("enthusiastic")),
+                ),
+                &mut t,
+                &mut log,
+            );
         }
         log
     }
@@ -1286,14 +1850,25 @@ mod tests {
         let model = healthy();
         let mut s = SimUser::new(&model, 9, 1.0, 0.0);
         let mut id = 0;
-        let n = 9000;
+        let n = 60_000;
         for k in 0..n {
             // Empty utterances take no time, so nothing else runs.
             id += 1;
-            let _ = s.on_command(&say(id, "", 100, meta("question", Some((k % 8) as u32), None)), ms_(0));
+            let _ = s.on_command(
+                &say(id, "", 100, meta("question", Some((k % 8) as u32), None)),
+                ms_(0),
+            );
             id += 1;
             let action = Action::ALL[k % 3];
-            let _ = s.on_command(&say(id, "", 100, meta("feedback", Some((k % 8) as u32), Some(action.label()))), ms_(0));
+            let _ = s.on_command(
+                &say(
+                    id,
+                    "",
+                    100,
+                    meta("feedback", Some((k % 8) as u32), Some(action.label())),
+                ),
+                ms_(0),
+            );
         }
         let tr = s.truth();
         assert_eq!(tr.len(), n);
@@ -1314,12 +1889,18 @@ mod tests {
                 let d = model.transitions.at(*e).get(*a);
                 for (next, p) in [(0, d.low), (1, d.medium), (2, d.high)] {
                     let f = c[next] as f64 / total as f64;
-                    let tol = 4.0 * (p * (1.0 - p) / total as f64).sqrt() + 0.01;
-                    assert!((f - p).abs() <= tol, "{e} --{a}--> {next}: {f:.3} vs {p} (n {total})");
+                    let tol = 3.5 * (p * (1.0 - p) / total as f64).sqrt() + 0.005;
+                    assert!(
+                        (f - p).abs() <= tol,
+                        "{e} --{a}--> {next}: {f:.3} vs {p} (n {total})"
+                    );
                 }
             }
         }
-        assert!(checked >= 6, "only {checked} (level, action) pairs seen often enough");
+        assert!(
+            checked >= 6,
+            "only {checked} (level, action) pairs seen often enough"
+        );
 
         // A new greeting starts a new session from the initial distribution.
         let mut s = SimUser::new(&model, 10, 1.0, 0.0);
@@ -1327,14 +1908,31 @@ mod tests {
         let sessions = 4000;
         for k in 0..sessions {
             let _ = s.on_command(&say(3 * k, "", 100, meta("greeting", None, None)), ms_(0));
-            let _ = s.on_command(&say(3 * k + 1, "", 100, meta("question", Some(0), None)), ms_(0));
-            let _ = s.on_command(&say(3 * k + 2, "", 100, meta("feedback", Some(0), Some("neutral"))), ms_(0));
+            let _ = s.on_command(
+                &say(3 * k + 1, "", 100, meta("question", Some(0), None)),
+                ms_(0),
+            );
+            let _ = s.on_command(
+                &say(
+                    3 * k + 2,
+                    "",
+                    100,
+                    meta("feedback", Some(0), Some("neutral")),
+                ),
+                ms_(0),
+            );
         }
         for t in s.truth() {
             firsts[t.hidden.index()] += 1;
         }
-        assert_eq!(s.truth().last().map(|t| t.session), Some(sessions as u32 - 1));
-        for (i, p) in [model.initial.low, model.initial.medium, model.initial.high].into_iter().enumerate() {
+        assert_eq!(
+            s.truth().last().map(|t| t.session),
+            Some(sessions as u32 - 1)
+        );
+        for (i, p) in [model.initial.low, model.initial.medium, model.initial.high]
+            .into_iter()
+            .enumerate()
+        {
             let f = firsts[i] as f64 / sessions as f64;
             assert!((f - p).abs() < 0.03, "initial {i}: {f} vs {p}");
         }
@@ -1344,8 +1942,15 @@ mod tests {
     fn malformed_or_unexpected_commands_never_panic_and_all_get_replies() {
         let mut s = SimUser::new(&healthy(), 77, 3.0, 0.0);
         let mut rng = Rng::seeded(1234);
-        let stages = ["question", "feedback", "ready", "goodbye", "greeting", "resumed", "", "zzz"];
-        let recipes = [Some(RECIPE.to_string()), Some("no-such-recipe".into()), Some(String::new()), None];
+        let stages = [
+            "question", "feedback", "ready", "goodbye", "greeting", "resumed", "", "zzz",
+        ];
+        let recipes = [
+            Some(RECIPE.to_string()),
+            Some("no-such-recipe".into()),
+            Some(String::new()),
+            None,
+        ];
         let mut ids = Vec::new();
         let mut t = ms_(0);
         let mut log = Vec::new();
@@ -1354,14 +1959,20 @@ mod tests {
                 0..=2 => {
                     let meta = (rng.below(5) > 0).then(|| Meta {
                         stage: stages[rng.below(stages.len() as u32) as usize].into(),
-                        question: [None, Some(0), Some(7), Some(99), Some(u32::MAX)][rng.below(5) as usize],
-                        action: [None, Some("neutral".to_string()), Some("bogus".into())][rng.below(3) as usize].clone(),
+                        question: [None, Some(0), Some(7), Some(99), Some(u32::MAX)]
+                            [rng.below(5) as usize],
+                        action: [None, Some("neutral".to_string()), Some("bogus".into())]
+                            [rng.below(3) as usize]
+                            .clone(),
                         recipe: recipes[rng.below(4) as usize].clone(),
                     });
                     DaemonMessage::Say {
                         id,
-                        text: ["", "ciao", "\\vol=90\\ Brava!", "\\\\\\", &"x".repeat(4000)][rng.below(5) as usize].into(),
-                        language: ["Italian", "English", "Klingon", ""][rng.below(4) as usize].into(),
+                        text: ["", "ciao", "\\vol=90\\ Brava!", "\\\\\\", &"x".repeat(4000)]
+                            [rng.below(5) as usize]
+                            .into(),
+                        language: ["Italian", "English", "Klingon", ""][rng.below(4) as usize]
+                            .into(),
                         volume: rng.below(256) as u8,
                         speed: [0, 50, 100, 400, u16::MAX][rng.below(5) as usize],
                         pitch: rng.below(65536) as u16,
@@ -1375,11 +1986,23 @@ mod tests {
                     word_spotting: rng.chance(0.5),
                 },
                 4 => DaemonMessage::StopAll { id },
-                5 => DaemonMessage::Tablet { id, text: rng.chance(0.5).then(|| "a\nb".into()), image: None },
-                6 => DaemonMessage::Animate { id, animation: String::new(), kind: AnimationKind::Tag, meta: None },
+                5 => DaemonMessage::Tablet {
+                    id,
+                    text: rng.chance(0.5).then(|| "a\nb".into()),
+                    image: None,
+                },
+                6 => DaemonMessage::Animate {
+                    id,
+                    animation: String::new(),
+                    kind: AnimationKind::Tag,
+                    meta: None,
+                },
                 _ => {
                     if rng.chance(0.5) {
-                        DaemonMessage::Hello { protocol: rng.below(3), software: "d".into() }
+                        DaemonMessage::Hello {
+                            protocol: rng.below(3),
+                            software: "d".into(),
+                        }
                     } else {
                         DaemonMessage::Heartbeat { seq: id, ts: -1.0 }
                     }
@@ -1389,7 +2012,11 @@ mod tests {
                 ids.push(id);
             }
             // Time jitters, sometimes backwards.
-            t = if rng.chance(0.1) { t.saturating_sub(ms_(50)) } else { t + ms_(u64::from(rng.below(400))) };
+            t = if rng.chance(0.1) {
+                t.saturating_sub(ms_(50))
+            } else {
+                t + ms_(u64::from(rng.below(400)))
+            };
             cmd(&mut s, m, t, &mut log);
             if rng.chance(0.3) {
                 for m in s.tick(t) {
@@ -1423,7 +2050,7 @@ mod tests {
     }
 
     #[test]
-    fn nauqi_layouts() {
+    fn naoqi_layouts() {
         let mut s = SimUser::new(&talkative(), 2, 1.0, 1_700_000_000.25);
         let mut log = Vec::new();
         run(&mut s, ms_(0), ms_(500), &mut log);
@@ -1437,13 +2064,20 @@ mod tests {
         assert_eq!(keys[0], "PeoplePerception/JustArrived");
         assert!(keys.contains(&"PeoplePerception/PeopleList"));
         let face = log.iter().find_map(|(_, m)| match m {
-            ShimMessage::Event { key, value, ts } if key == "FaceDetected" && value.as_array().is_some_and(|a| !a.is_empty()) => Some((value.clone(), *ts)),
+            ShimMessage::Event { key, value, ts }
+                if key == "FaceDetected" && value.as_array().is_some_and(|a| !a.is_empty()) =>
+            {
+                Some((value.clone(), *ts))
+            }
             _ => None,
         });
         let (face, ts) = face.expect("a face");
         let a = face.as_array().expect("array");
         assert_eq!(a.len(), 5);
-        assert_eq!(a[0].as_array().map(|t| t[0].as_i64()), Some(Some(ts.floor() as i64)));
+        assert_eq!(
+            a[0].as_array().map(|t| t[0].as_i64()),
+            Some(Some(ts.floor() as i64))
+        );
         let infos = a[1].as_array().expect("faces and reco info");
         assert_eq!(infos.len(), 2, "one FaceInfo then TimeFilteredRecoInfo");
         let fi = infos[0].as_array().expect("FaceInfo");
@@ -1451,7 +2085,16 @@ mod tests {
         assert_eq!(fi[1].as_array().map(|v| v.len()), Some(9));
         // Gaze only during a question.
         assert!(!keys.iter().any(|k| k.ends_with("GazeDirection")));
-        assert!(matches!(SimUser::hello(), ShimMessage::Hello { protocol: PROTOCOL_VERSION, .. }));
-        assert_eq!(spoken_text("\\vol=90\\ \\rspd=110\\ Bravissimo!"), "Bravissimo!");
+        assert!(matches!(
+            SimUser::hello(),
+            ShimMessage::Hello {
+                protocol: PROTOCOL_VERSION,
+                ..
+            }
+        ));
+        assert_eq!(
+            spoken_text("\\vol=90\\ \\rspd=110\\ Bravissimo!"),
+            "Bravissimo!"
+        );
     }
 }

@@ -120,7 +120,10 @@ impl SimOptions {
     /// Checks the options and loads the files: an `Err` is bad input (one line).
     pub fn check(&self) -> Result<Prepared, String> {
         if !self.speed.is_finite() || !(0.01..=1000.0).contains(&self.speed) {
-            return Err(format!("--speed {}: must be between 0.01 and 1000", self.speed));
+            return Err(format!(
+                "--speed {}: must be between 0.01 and 1000",
+                self.speed
+            ));
         }
         if self.sessions == Some(0) {
             return Err("--sessions 0: must be at least 1".into());
@@ -128,7 +131,8 @@ impl SimOptions {
         let model = UserModel::resolve(&self.user_model).map_err(|e| e.to_string())?;
         let mut recipes = Vec::new();
         for p in &self.recipes {
-            let r = Recipe::load(&crate::assets::Source::Path(p.clone())).map_err(|e| e.to_string())?;
+            let r =
+                Recipe::load(&crate::assets::Source::Path(p.clone())).map_err(|e| e.to_string())?;
             recipes.push(r);
         }
         if let Some(p) = &self.truth {
@@ -137,7 +141,11 @@ impl SimOptions {
                 _ => PathBuf::from("."),
             };
             if !dir.is_dir() {
-                return Err(format!("--truth {}: directory {} does not exist", p.display(), dir.display()));
+                return Err(format!(
+                    "--truth {}: directory {} does not exist",
+                    p.display(),
+                    dir.display()
+                ));
             }
         }
         let default = |name: &str| -> Result<String, String> {
@@ -166,7 +174,10 @@ impl SimOptions {
 /// Runs the simulated Pepper until `sessions` goodbyes, a signal (with
 /// `handle_signals`) or the `stop` flag; blocking, on its own
 /// current-thread runtime. `Err`: bad options, no daemon within
-/// [`CONNECT_FOR`], or the truth file could not be written.
+/// [`CONNECT_FOR`], or the truth file could not be written. Call it from
+/// a plain thread, not from inside a tokio runtime. The core is
+/// deterministic for a seed; on the wire, when things happen also depends
+/// on when the daemon's commands arrive.
 pub fn run(opts: SimOptions) -> Result<SimSummary, String> {
     let prepared = opts.check()?;
     let rt = tokio::runtime::Builder::new_current_thread()
@@ -181,7 +192,8 @@ pub fn run(opts: SimOptions) -> Result<SimSummary, String> {
             text.push_str(&line);
             text.push('\n');
         }
-        crate::fsutil::write_atomic(p, text.as_bytes()).map_err(|e| format!("cannot write {}: {e}", p.display()))?;
+        crate::fsutil::write_atomic(p, text.as_bytes())
+            .map_err(|e| format!("cannot write {}: {e}", p.display()))?;
     }
     Ok(summary)
 }
@@ -217,28 +229,44 @@ impl Link {
         for t in &self.tasks {
             t.abort();
         }
-        (self.sent.load(Ordering::Relaxed), self.unsent.load(Ordering::Relaxed))
+        (
+            self.sent.load(Ordering::Relaxed),
+            self.unsent.load(Ordering::Relaxed),
+        )
     }
 }
 
 fn stopped(opts: &SimOptions) -> bool {
-    opts.stop.as_ref().is_some_and(|s| s.load(Ordering::Relaxed))
+    opts.stop
+        .as_ref()
+        .is_some_and(|s| s.load(Ordering::Relaxed))
 }
 
-async fn try_connect(events: &str, commands: &str) -> Result<(zeromq::PushSocket, zeromq::PullSocket), String> {
+async fn try_connect(
+    events: &str,
+    commands: &str,
+) -> Result<(zeromq::PushSocket, zeromq::PullSocket), String> {
     let mut o = zeromq::SocketOptions::default();
     o.connect_timeout(Duration::from_millis(500));
     let mut push = zeromq::PushSocket::with_options(o);
-    push.connect(events).await.map_err(|e| format!("{events}: {e}"))?;
+    push.connect(events)
+        .await
+        .map_err(|e| format!("{events}: {e}"))?;
     let mut o = zeromq::SocketOptions::default();
     o.connect_timeout(Duration::from_millis(500));
     let mut pull = zeromq::PullSocket::with_options(o);
-    pull.connect(commands).await.map_err(|e| format!("{commands}: {e}"))?;
+    pull.connect(commands)
+        .await
+        .map_err(|e| format!("{commands}: {e}"))?;
     Ok((push, pull))
 }
 
 /// Connects both sockets, retrying; `Ok(Err(reason))` when told to stop meanwhile.
-async fn connect(p: &Prepared, opts: &SimOptions, stop_rx: &mut mpsc::Receiver<&'static str>) -> Result<Result<Link, &'static str>, String> {
+async fn connect(
+    p: &Prepared,
+    opts: &SimOptions,
+    stop_rx: &mut mpsc::Receiver<&'static str>,
+) -> Result<Result<Link, &'static str>, String> {
     let deadline = Instant::now() + CONNECT_FOR;
     loop {
         if stopped(opts) {
@@ -297,13 +325,24 @@ fn spawn_link(mut push: zeromq::PushSocket, mut pull: zeromq::PullSocket) -> Lin
     let (s, u) = (sent.clone(), unsent.clone());
     let writer = tokio::spawn(async move {
         while let Some(bytes) = out_rx.recv().await {
-            match tokio::time::timeout(Duration::from_millis(500), push.send(zeromq::ZmqMessage::from(bytes))).await {
+            match tokio::time::timeout(
+                Duration::from_millis(500),
+                push.send(zeromq::ZmqMessage::from(bytes)),
+            )
+            .await
+            {
                 Ok(Ok(())) => s.fetch_add(1, Ordering::Relaxed),
                 _ => u.fetch_add(1, Ordering::Relaxed),
             };
         }
     });
-    Link { rx, tx, sent, unsent, tasks: vec![reader, writer] }
+    Link {
+        rx,
+        tx,
+        sent,
+        unsent,
+        tasks: vec![reader, writer],
+    }
 }
 
 fn print_lines(lines: Vec<String>, on: bool) {
@@ -341,7 +380,10 @@ async fn main_loop(opts: &SimOptions, p: Prepared) -> Result<SimSummary, String>
     #[cfg(unix)]
     if opts.handle_signals {
         use tokio::signal::unix::{signal, SignalKind};
-        match (signal(SignalKind::terminate()), signal(SignalKind::interrupt())) {
+        match (
+            signal(SignalKind::terminate()),
+            signal(SignalKind::interrupt()),
+        ) {
             (Ok(mut term), Ok(mut int)) => {
                 tokio::spawn(async move {
                     let r = tokio::select! {
@@ -361,7 +403,10 @@ async fn main_loop(opts: &SimOptions, p: Prepared) -> Result<SimSummary, String>
     let mut reconnects = 0u32;
     let (mut sent, mut unsent) = (0u64, 0u64);
     let mut hb_seq = 0u64;
-    info!("simulated Pepper: user model `{}`, seed {}, speed {}; connecting to {} and {}", p.model.name, opts.seed, opts.speed, p.events, p.commands);
+    info!(
+        "simulated Pepper: user model `{}`, seed {}, speed {}; connecting to {} and {}",
+        p.model.name, opts.seed, opts.speed, p.events, p.commands
+    );
     let reason = 'connect: loop {
         let mut link = match connect(&p, opts, &mut stop_rx).await? {
             Ok(l) => l,
@@ -386,11 +431,17 @@ async fn main_loop(opts: &SimOptions, p: Prepared) -> Result<SimSummary, String>
                 break Next::Exit("stopped");
             }
             if last_heard.elapsed() > LOST_AFTER {
-                warn!("daemon silent for {} s: connecting again", LOST_AFTER.as_secs());
+                warn!(
+                    "daemon silent for {} s: connecting again",
+                    LOST_AFTER.as_secs()
+                );
                 break Next::Reconnect;
             }
             if Instant::now() >= next_hb {
-                link.send(&ShimMessage::Heartbeat { seq: hb_seq, ts: wall_now() });
+                link.send(&ShimMessage::Heartbeat {
+                    seq: hb_seq,
+                    ts: wall_now(),
+                });
                 hb_seq += 1;
                 next_hb += HEARTBEAT;
                 if next_hb < Instant::now() {
