@@ -67,6 +67,18 @@ fn game(personality: &str, profile: &str, seed: u64) -> ((f64, f64, f64), usize)
         Some(Record::Start { personality: p, profile: pr, .. }) => assert!(p == personality && pr == profile),
         other => panic!("first record {other:?}"),
     }
+    // The caregiver's picture of the session.
+    let svg = rig.tmp.path("session.svg");
+    let o = std::process::Command::new(bin()).args(["report", files[0].to_str().unwrap(), "--out", svg.to_str().unwrap()]).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let pic = std::fs::read_to_string(&svg).unwrap();
+    for i in 1..=8 {
+        assert!(pic.contains(&format!(">Q{i}<")), "report lacks Q{i}");
+    }
+    for (_, _, action, _) in &qs {
+        assert!(pic.contains(&format!(">{action}<")));
+    }
+    assert!(pic.contains(personality) && pic.contains("Score"));
     (mean_voice(&rig.sim_transcript()), qs.len())
 }
 
