@@ -17,6 +17,15 @@ pub struct Args {
     /// Repetitions per figure (the median is reported).
     #[arg(long, default_value_t = 7)]
     repeat: u32,
+    /// Seconds of the daemon's idle run (CPU and memory at 10 Hz).
+    #[arg(long, default_value_t = 60.0, value_name = "S")]
+    idle_seconds: f64,
+    /// Games played against the daemon for latency and jitter.
+    #[arg(long, default_value_t = 5, value_name = "N")]
+    games: u32,
+    /// Only the learning figures (no daemon runs).
+    #[arg(long)]
+    learning_only: bool,
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -81,16 +90,27 @@ pub fn run(a: Args) -> Outcome {
             "benchmark produced a non-finite value".into(),
         ));
     }
+    let daemon = if a.learning_only {
+        None
+    } else {
+        if !(a.idle_seconds.is_finite() && (1.0..=3600.0).contains(&a.idle_seconds)) || a.games == 0 || a.games > 100 {
+            return Err(Failure::Input("--idle-seconds must be 1 to 3600 and --games 1 to 100".into()));
+        }
+        Some(super::bench_daemon::run(a.idle_seconds, a.games).map_err(Failure::Runtime)?)
+    };
     if a.json {
-        println!(
-            "{}",
-            json!({
-                "train_steps_per_s": steps_per_s,
-                "paper_schedule_ms": paper_ms,
-                "eval_10k_sessions_ms": eval_ms,
-                "repeat": repeat,
-            })
-        );
+        let mut v = json!({
+            "train_steps_per_s": steps_per_s,
+            "paper_schedule_ms": paper_ms,
+            "eval_10k_sessions_ms": eval_ms,
+            "repeat": repeat,
+        });
+        if let (Some(d), Some(obj)) = (&daemon, v.as_object_mut()) {
+            if let Ok(serde_json::Value::Object(m)) = serde_json::to_value(d) {
+                obj.extend(m);
+            }
+        }
+        println!("{v}");
     } else {
         println!(
             "training throughput   {:.1} million steps/s (median of {repeat}, single thread)",
@@ -98,6 +118,18 @@ pub fn run(a: Args) -> Outcome {
         );
         println!("paper schedule        {paper_ms:.2} ms for 100 epochs x 35 episodes x 8 questions (median)");
         println!("eval 10,000 sessions  {eval_ms:.2} ms (median)");
+        if let Some(d) = &daemon {
+            println!(
+                "daemon latency        answer -> feedback command over ipc: p50 {:.3} ms, p99 {:.3} ms ({} answers, {} games)",
+                d.latency_p50_ms, d.latency_p99_ms, d.latency_samples, d.games
+            );
+            println!("daemon tick jitter    at 10 Hz: p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms", d.jitter_p50_ms, d.jitter_p99_ms, d.jitter_max_ms);
+            println!(
+                "daemon CPU            idle {:.2}% of one core over {:.0} s; during games {:.2}%",
+                d.idle_cpu_percent, d.idle_seconds, d.game_cpu_percent
+            );
+            println!("daemon peak RSS       {} kB", d.rss_peak_kb);
+        }
     }
     Ok(())
 }
