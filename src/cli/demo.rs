@@ -68,7 +68,7 @@ pub fn run(a: Args) -> Outcome {
     super::init_logging("warn");
 
     println!(
-        "sar-adapt demo: a {} Pepper plays the cooking quiz ({}, {}) with a simulated {} user, {}x faster than real time\n",
+        "sar-adapt demo: an {} Pepper plays the cooking quiz ({}, {}) with a simulated {} user, {}x faster than real time\n",
         a.personality, a.recipe, a.language, a.profile, a.speed
     );
     let stop = Arc::new(AtomicBool::new(false));
