@@ -57,6 +57,11 @@ impl Drop for TempDir {
     }
 }
 
+/// The binary the bundle carries: `SAR_ADAPT_BIN` (CI: the i686 build) or the host's.
+fn bin_under_test() -> PathBuf {
+    std::env::var_os("SAR_ADAPT_BIN").map(PathBuf::from).unwrap_or_else(|| PathBuf::from(BIN))
+}
+
 fn root() -> PathBuf {
     PathBuf::from(ROOT)
 }
@@ -287,7 +292,7 @@ fn sh(script: &str) -> Command {
 /// cross/bundle.sh into `dist`; returns the tarball's path.
 fn bundle(dist: &Path, assets: Option<&Path>) -> PathBuf {
     let mut cmd = sh("cross/bundle.sh");
-    cmd.arg("--out-dir").arg(dist).env("SAR_ADAPT_BINARY", BIN);
+    cmd.arg("--out-dir").arg(dist).env("SAR_ADAPT_BINARY", bin_under_test());
     match assets {
         Some(a) => cmd.env("SAR_ADAPT_ASSETS", a),
         None => cmd.env_remove("SAR_ADAPT_ASSETS"),
@@ -809,4 +814,66 @@ fn i686_binary_is_static_32bit_and_runs() {
         "i686 train wrote nothing"
     );
     run_ok(Command::new(&path).arg("inspect").arg(&q));
+}
+
+#[test]
+fn the_installed_daemon_plays_a_session_against_the_simulator() {
+    let t = TempDir::new("installed-run");
+    let tarball = bundle(&t.join("dist"), None);
+    let top = unpack(&tarball, &t.join("unpack"));
+    let home = t.join("home");
+    let prefix = t.join("prefix");
+    fs::create_dir_all(&home).unwrap();
+    let _ = install(&top, &home, &[OsStr::new("--prefix"), prefix.as_os_str()]);
+    let installed = prefix.join("bin/sar-adapt");
+    let config = home.join(".config/sar-adapt/sar-adapt.toml");
+    let qdir = home.join(".local/share/sar-adapt/qtables");
+    let run_dir = t.join("run");
+    let mut daemon = Command::new(&installed)
+        .args(["run", "--config"])
+        .arg(&config)
+        .arg("--qtable-dir")
+        .arg(&qdir)
+        .arg("--runtime-dir")
+        .arg(&run_dir)
+        .args(["--time-scale", "20", "--sessions", "1", "--seed", "9"])
+        .env("HOME", &home)
+        .env_remove("XDG_STATE_HOME")
+        .env_remove("STATE_DIRECTORY")
+        .env_remove("RUNTIME_DIRECTORY")
+        .stdout(std::process::Stdio::null())
+        .stderr(fs::File::create(t.join("daemon.log")).unwrap())
+        .spawn()
+        .unwrap();
+    let ev = format!("ipc://{}/events.sock", run_dir.display());
+    let cmd = format!("ipc://{}/commands.sock", run_dir.display());
+    let mut sim = Command::new(&installed)
+        .args(["sim", "--events", &ev, "--commands", &cmd, "--speed", "20", "--sessions", "1"])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let start = std::time::Instant::now();
+    let status = loop {
+        if let Ok(Some(s)) = daemon.try_wait() {
+            break Some(s);
+        }
+        if start.elapsed() > std::time::Duration::from_secs(90) {
+            let _ = daemon.kill();
+            break None;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    };
+    let _ = sim.kill();
+    let _ = sim.wait();
+    let log = read(&t.join("daemon.log"));
+    assert!(status.is_some_and(|s| s.success()), "installed daemon did not finish a session: {log}");
+    // It used the installed Q-tables, not the built-in fallback.
+    assert!(!log.contains("built into this binary"), "{log}");
+    let sessions = home.join(".local/state/sar-adapt/sessions");
+    let files = files_in(&sessions, &["jsonl"]);
+    assert_eq!(files.len(), 1, "one session file in {}", sessions.display());
+    let text = read(&files[0]);
+    assert_eq!(text.lines().filter(|l| l.contains("\"type\":\"question\"")).count(), 8);
+    assert!(text.lines().last().is_some_and(|l| l.contains("\"type\":\"end\"") && l.contains("completed")));
 }
