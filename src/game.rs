@@ -375,19 +375,7 @@ impl Game {
                 match answer::yes_no(self.setup.language, hyps, self.timing.min_confidence) {
                     Some(true) => self.phase = Phase::Instruction { step: 0 },
                     Some(false) => {
-                        let r = self.stage(ctx, Stage::NotReadyGoodbye, &[]);
-                        let meta = self.meta("not_ready", None, None);
-                        self.speak(
-                            ctx,
-                            r,
-                            meta,
-                            Phase::Finish {
-                                reason: "not_ready",
-                            },
-                        );
-                        self.phase = Phase::Finish {
-                            reason: "not_ready",
-                        };
+                        self.goodbye_before_start(ctx, "not_ready");
                     }
                     None => {}
                 }
@@ -413,6 +401,14 @@ impl Game {
         }
         self.advance(ctx);
         self.effects()
+    }
+
+    /// The user is not ready (or did not answer): say goodbye, then end.
+    fn goodbye_before_start(&mut self, ctx: &Ctx, reason: &'static str) {
+        let r = self.stage(ctx, Stage::NotReadyGoodbye, &[]);
+        let meta = self.meta("not_ready", None, None);
+        self.speak(ctx, r, meta, Phase::Finish { reason });
+        self.phase = Phase::Finish { reason };
     }
 
     /// Stops the session now (SIGTERM): stop speaking, write the end.
@@ -460,19 +456,7 @@ impl Game {
                 if attempt == 0 {
                     self.phase = Phase::AskReady { attempt: 1 };
                 } else {
-                    self.phase = Phase::Finish {
-                        reason: "no_answer",
-                    };
-                    let r = self.stage(ctx, Stage::NotReadyGoodbye, &[]);
-                    let meta = self.meta("not_ready", None, None);
-                    self.speak(
-                        ctx,
-                        r,
-                        meta,
-                        Phase::Finish {
-                            reason: "no_answer",
-                        },
-                    );
+                    self.goodbye_before_start(ctx, "no_answer");
                 }
             }
             Phase::Listen {
