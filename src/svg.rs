@@ -56,6 +56,7 @@ pub fn ticks(lo: f64, hi: f64, want: usize) -> Vec<f64> {
 }
 
 fn fmt_tick(v: f64) -> String {
+    let v = if v.abs() < 1e-12 { 0.0 } else { v };
     if v.abs() >= 1000.0 || v == v.trunc() {
         format!("{v:.0}")
     } else if (v * 10.0).fract().abs() < 1e-9 {
@@ -67,7 +68,13 @@ fn fmt_tick(v: f64) -> String {
 
 /// Renders panels stacked vertically under a document title.
 pub fn render(title: &str, panels: &[Panel]) -> String {
-    let (w, ph, top) = (820.0, 320.0, 50.0);
+    let (w, ph) = (820.0, 320.0);
+    // A long title goes on two lines, split before its parenthesis.
+    let lines: Vec<&str> = match title.find(" (") {
+        Some(i) if title.len() > 60 => vec![&title[..i], title[i..].trim_start()],
+        _ => vec![title],
+    };
+    let top = 30.0 + 22.0 * lines.len() as f64;
     let h = top + ph * panels.len() as f64 + 10.0;
     let mut s = String::new();
     let _ = writeln!(
@@ -75,12 +82,16 @@ pub fn render(title: &str, panels: &[Panel]) -> String {
         r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" font-family="sans-serif">"#
     );
     let _ = writeln!(s, r#"<rect width="100%" height="100%" fill="white"/>"#);
-    let _ = writeln!(
-        s,
-        r#"<text x="{}" y="30" font-size="20" text-anchor="middle">{}</text>"#,
-        w / 2.0,
-        esc(title)
-    );
+    for (i, line) in lines.iter().enumerate() {
+        let size = if i == 0 { 18 } else { 14 };
+        let _ = writeln!(
+            s,
+            r#"<text x="{}" y="{}" font-size="{size}" text-anchor="middle">{}</text>"#,
+            w / 2.0,
+            28.0 + 22.0 * i as f64,
+            esc(line)
+        );
+    }
     for (i, p) in panels.iter().enumerate() {
         panel(&mut s, p, 0.0, top + ph * i as f64, w, ph);
     }

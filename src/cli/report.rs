@@ -67,7 +67,7 @@ pub fn render(file: &session::SessionFile) -> Result<String, String> {
         return Err("the session has no question records".into());
     }
     let n = questions.len().max(8);
-    let (w, h) = (860.0, 430.0);
+    let (w, h) = (860.0, 450.0);
     let (l, r, t, b) = (110.0, w - 40.0, 80.0, 300.0);
     let x = |i: usize| l + (i as f64 + 0.5) * (r - l) / n as f64;
     let y = |e: &str| match e {
@@ -94,7 +94,12 @@ pub fn render(file: &session::SessionFile) -> Result<String, String> {
         ),
         None => "Session incomplete (no end record)".to_string(),
     };
-    let _ = writeln!(s, r##"<text x="{}" y="52" font-size="14" text-anchor="middle" fill="#444">{}</text>"##, w / 2.0, esc(&sub));
+    let _ = writeln!(
+        s,
+        r##"<text x="{}" y="52" font-size="14" text-anchor="middle" fill="#444">{}</text>"##,
+        w / 2.0,
+        esc(&sub)
+    );
     for (lvl, name) in [("high", "High"), ("medium", "Medium"), ("low", "Low")] {
         let _ = writeln!(
             s,
@@ -162,12 +167,20 @@ pub fn render(file: &session::SessionFile) -> Result<String, String> {
         l - 10.0,
         b + 71.0
     );
-    let _ = writeln!(
-        s,
-        r##"<text x="{}" y="{}" font-size="12" fill="#444">Green: right answer. Red: wrong or no answer. Boxes: the robot's feedback after each answer (orange enthusiastic, grey neutral, purple stimulating).</text>"##,
-        l - 70.0,
-        h - 20.0
-    );
+    for (i, line) in [
+        "Green: right answer. Red: wrong answer, or no answer in time.",
+        "Boxes: the robot's feedback after each answer (orange enthusiastic, grey neutral, purple stimulating).",
+    ]
+    .iter()
+    .enumerate()
+    {
+        let _ = writeln!(
+            s,
+            r##"<text x="40" y="{}" font-size="12" fill="#444">{}</text>"##,
+            h - 34.0 + 16.0 * i as f64,
+            esc(line)
+        );
+    }
     s.push_str("</svg>\n");
     Ok(s)
 }
