@@ -1,0 +1,435 @@
+#!/usr/bin/env python3
+"""The shim against a scripted daemon: protocol, bad commands, NAOqi's
+errors, a NAOqi restart, a daemon restart, SIGTERM.
+
+    python3 shim_protocol_check.py --dir TMPDIR [--python PY]
+
+Plays the daemon with pyzmq (binds PULL on events, PUSH on commands, as
+the daemon does), runs fake_pepper.py and the shim (assets/shim/sar_shim.py)
+as processes, and checks what comes back. Prints one line per check and a
+closing `N passed, M failed`; exits 1 if any failed.
+"""
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import msgpack
+import zmq
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+REPO = os.path.abspath(os.path.join(HERE, "..", ".."))
+SHIM = os.path.join(REPO, "assets", "shim", "sar_shim.py")
+FAKE = os.path.join(HERE, "fake_pepper.py")
+SCALE = 10.0
+
+passed, failed = [], []
+
+
+def check(name, cond, detail=""):
+    if cond:
+        passed.append(name)
+        print("ok   - %s" % name, flush=True)
+    else:
+        failed.append(name)
+        print("FAIL - %s: %s" % (name, detail), flush=True)
+    return cond
+
+
+class Daemon:
+    """The daemon's side of the two pipes."""
+
+    def __init__(self, d):
+        self.ctx = zmq.Context()
+        self.dir = d
+        self.inbox = []
+        self.bind()
+
+    def bind(self):
+        self.pull = self.ctx.socket(zmq.PULL)
+        self.push = self.ctx.socket(zmq.PUSH)
+        for s in (self.pull, self.push):
+            s.setsockopt(zmq.LINGER, 0)
+        # Never hang the check on a shim that stopped reading.
+        self.push.setsockopt(zmq.SNDTIMEO, 3000)
+        for name in ("events", "commands"):
+            p = os.path.join(self.dir, name + ".sock")
+            if os.path.exists(p):
+                os.unlink(p)
+        self.pull.bind("ipc://%s/events.sock" % self.dir)
+        self.push.bind("ipc://%s/commands.sock" % self.dir)
+
+    def close(self):
+        self.pull.close(0)
+        self.push.close(0)
+
+    def send(self, obj):
+        self.send_raw([msgpack.packb(obj, use_bin_type=True)])
+
+    def send_raw(self, frames):
+        try:
+            self.push.send_multipart(frames)
+        except zmq.Again:
+            check("command pipe accepts a message", False, "send timed out: the shim is not reading")
+
+    def pump(self, seconds):
+        end = time.monotonic() + seconds
+        while True:
+            left = end - time.monotonic()
+            if left <= 0:
+                return
+            if self.pull.poll(int(left * 1000) + 1):
+                while True:
+                    try:
+                        data = self.pull.recv(zmq.NOBLOCK)
+                    except zmq.Again:
+                        break
+                    self.inbox.append((time.monotonic(), data, msgpack.unpackb(data, raw=False)))
+
+    def wait_for(self, pred, seconds):
+        """The first message (after those already seen) matching pred."""
+        end = time.monotonic() + seconds
+        seen = 0
+        while True:
+            for i in range(seen, len(self.inbox)):
+                if pred(self.inbox[i][2]):
+                    m = self.inbox.pop(i)
+                    return m[2]
+            seen = len(self.inbox)
+            left = end - time.monotonic()
+            if left <= 0:
+                return None
+            self.pump(min(left, 0.05))
+
+    def drain(self):
+        self.pump(0.01)
+        out = [m[2] for m in self.inbox]
+        self.inbox = []
+        return out
+
+
+def reply_for(i):
+    return lambda m: m.get("type") == "reply" and m.get("id") == i
+
+
+def calls(path):
+    out = []
+    if os.path.exists(path):
+        with open(path, encoding="utf-8") as fh:
+            for line in fh:
+                try:
+                    out.append(json.loads(line))
+                except ValueError:
+                    pass
+    return out
+
+
+def start_fake(py, d, n, listen="tcp://127.0.0.1:0", extra=()):
+    out = open(os.path.join(d, "fake%d.out" % n), "w")
+    err = open(os.path.join(d, "fake%d.log" % n), "w")
+    p = subprocess.Popen([py, FAKE, "--listen", listen, "--seed", "5", "--time-scale", str(SCALE),
+                          "--calls", os.path.join(d, "fake%d.calls.jsonl" % n),
+                          "--truth", os.path.join(d, "fake%d.truth.jsonl" % n)] + list(extra),
+                         stdout=out, stderr=err, stdin=subprocess.DEVNULL)
+    path = os.path.join(d, "fake%d.out" % n)
+    end = time.monotonic() + 15
+    while time.monotonic() < end:
+        with open(path) as fh:
+            line = fh.readline()
+        if line.endswith("\n"):
+            return p, line.strip()
+        if p.poll() is not None:
+            break
+        time.sleep(0.05)
+    raise SystemExit("fake_pepper did not start: see %s" % os.path.join(d, "fake%d.log" % n))
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--dir", required=True)
+    ap.add_argument("--python", default=sys.executable)
+    opts = ap.parse_args()
+    d = opts.dir
+    os.makedirs(d, exist_ok=True)
+    py = opts.python
+    daemon = Daemon(d)
+    fake, url = start_fake(py, d, 1)
+    shim_log = open(os.path.join(d, "shim.log"), "w")
+    shim = subprocess.Popen([py, SHIM, "--qi-url", url, "--events", "ipc://%s/events.sock" % d,
+                             "--commands", "ipc://%s/commands.sock" % d, "--log-level", "debug"],
+                            stdout=shim_log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+    fake2 = None
+    try:
+        run(daemon, d, py, url, shim)
+        fake.send_signal(signal.SIGKILL)
+        fake.wait()
+        # NAOqi gone: the shim keeps heartbeating and answers commands.
+        daemon.drain()
+        daemon.pump(2.0)
+        hbs = [m for m in daemon.drain() if m.get("type") == "heartbeat"]
+        check("heartbeats go on while NAOqi is down", len(hbs) >= 3, "%d heartbeats in 2 s" % len(hbs))
+        daemon.send({"type": "say", "id": 300, "text": "nessuno?", "language": "Italian",
+                     "volume": 80, "speed": 100, "pitch": 100})
+        r = daemon.wait_for(reply_for(300), 3)
+        check("a command while NAOqi is down gets an error reply",
+              r is not None and r["ok"] is False and "NAOqi" in (r["error"] or ""), repr(r))
+        daemon.send({"type": "hello", "protocol": 1, "software": "check-daemon"})
+        check("no hello while NAOqi is down", daemon.wait_for(lambda m: m.get("type") == "hello", 1.0) is None)
+        # NAOqi back on the same port, now with a tablet.
+        fake2, url2 = start_fake(py, d, 2, listen=url, extra=["--tablet"])
+        check("fake Pepper restarted on the same port", url2 == url, "%s != %s" % (url2, url))
+        h = daemon.wait_for(lambda m: m.get("type") == "hello" and "tablet" in m.get("capabilities", []), 20)
+        check("after NAOqi came back: hello with the tablet capability", h is not None, "no hello")
+        c2 = calls(os.path.join(d, "fake2.calls.jsonl"))
+        subs = set((c["service"], c["method"]) for c in c2)
+        check("re-subscribed after the NAOqi restart",
+              ("ALMemory", "subscriber") in subs and ("ALSpeechRecognition", "subscribe") in subs
+              and ("ALGazeAnalysis", "subscribe") in subs, sorted(subs))
+        daemon.send({"type": "tablet", "id": 301, "text": "Tiramisù\n<b>500 g</b>", "image": None})
+        r = daemon.wait_for(reply_for(301), 5)
+        check("tablet text with ALTabletService", r is not None and r["ok"], repr(r))
+        js = [c for c in calls(os.path.join(d, "fake2.calls.jsonl")) if c["method"] == "executeJS"]
+        check("tablet text goes through executeJS, escaped", bool(js) and "Tiramis" in js[-1]["args"][0]
+              and "\"Tiramis\\u00f9\\n<b>500 g</b>\"" in js[-1]["args"][0], js[-1:] if js else "no executeJS")
+        daemon.send({"type": "tablet", "id": 302, "image": "http://198.18.0.1/img/t.png"})
+        r = daemon.wait_for(reply_for(302), 5)
+        check("tablet image", r is not None and r["ok"], repr(r))
+        # The daemon goes away and comes back: the shim reconnects by itself.
+        daemon.close()
+        time.sleep(1.0)
+        daemon.bind()
+        hb = daemon.wait_for(lambda m: m.get("type") == "heartbeat", 5)
+        check("heartbeats reach a restarted daemon", hb is not None, "none in 5 s")
+        daemon.send({"type": "hello", "protocol": 1, "software": "check"})
+        check("hello to a restarted daemon", daemon.wait_for(lambda m: m.get("type") == "hello", 3) is not None)
+        check("the shim is still running", shim.poll() is None, "exit %s" % shim.poll())
+        # SIGTERM: unsubscribe and exit 0.
+        shim.send_signal(signal.SIGTERM)
+        try:
+            rc = shim.wait(8)
+        except subprocess.TimeoutExpired:
+            rc = None
+        check("SIGTERM: the shim exits 0", rc == 0, "exit %s" % rc)
+        c2 = calls(os.path.join(d, "fake2.calls.jsonl"))
+        uns = set(c["service"] for c in c2 if c["method"] == "unsubscribe" and c["args"] == ["sar_shim"])
+        check("SIGTERM: every extractor and the speech recognition unsubscribed",
+              uns == set(["ALPeoplePerception", "ALGazeAnalysis", "ALFaceCharacteristics", "ALSpeechRecognition"]),
+              sorted(uns))
+    finally:
+        for p in (shim, fake, fake2):
+            if p is not None and p.poll() is None:
+                p.kill()
+                p.wait()
+        daemon.close()
+    print("%d passed, %d failed" % (len(passed), len(failed)))
+    return 1 if failed else 0
+
+
+def hello_handshake(daemon, seconds):
+    """As the daemon does: hello every 0.5 s until the shim's hello comes
+    (its own first hello may be lost: ZMQ_IMMEDIATE queues nothing before
+    the connection is up)."""
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        daemon.send({"type": "hello", "protocol": 1, "software": "check-daemon"})
+        h = daemon.wait_for(lambda m: m.get("type") == "hello", 0.5)
+        if h is not None:
+            return h
+    return None
+
+
+def run(daemon, d, py, url, shim):
+    h = hello_handshake(daemon, 15)
+    check("hello once connected to NAOqi", h is not None, "no hello in 15 s")
+    if h is None:
+        return
+    check("hello has exactly the protocol's keys",
+          set(h) <= set(["type", "protocol", "software", "capabilities"]) and h["protocol"] == 1
+          and isinstance(h["software"], str) and isinstance(h.get("capabilities", []), list), repr(h))
+    check("hello names NAOqi's version", "NAOqi 2.5" in h["software"], h["software"])
+    daemon.drain()
+    daemon.pump(2.2)
+    msgs = daemon.drain()
+    hbs = [(m["seq"], m["ts"]) for m in msgs if m.get("type") == "heartbeat"]
+    gaps = [b[1] - a[1] for a, b in zip(hbs, hbs[1:])]
+    check("heartbeats every 0.5 s with increasing seq",
+          len(hbs) >= 4 and all(b[0] == a[0] + 1 for a, b in zip(hbs, hbs[1:])) and all(0.35 < g < 0.7 for g in gaps),
+          "%r gaps %r" % (hbs, gaps))
+    check("heartbeats have exactly the protocol's keys",
+          all(set(m) == set(["type", "seq", "ts"]) for m in msgs if m.get("type") == "heartbeat"))
+    events = [m for m in msgs if m.get("type") == "event"]
+    keys = set(m["key"] for m in events)
+    person = "PeoplePerception/Person/12345/"
+    want = ["FaceDetected", "PeoplePerception/PeopleList", person + "GazeDirection", person + "IsLookingAtRobot",
+            person + "LookingAtRobotScore", person + "SmileProperties", person + "HeadAngles",
+            person + "IsFaceDetected"]
+    check("perception events forwarded", all(k in keys for k in want), sorted(keys))
+    check("events have exactly key, value, ts",
+          all(set(m) == set(["type", "key", "value", "ts"]) and isinstance(m["ts"], float) for m in events))
+    gd = [m["value"] for m in events if m["key"] == person + "GazeDirection"]
+    check("GazeDirection is [yaw, pitch] floats", bool(gd) and all(
+        isinstance(v, list) and len(v) == 2 and all(isinstance(x, float) for x in v) for v in gd), gd[:2])
+    fd = [m["value"] for m in events if m["key"] == "FaceDetected"]
+    check("FaceDetected in NAOqi's layout", bool(fd) and len(fd[0]) == 5 and len(fd[0][1]) == 2, fd[:1])
+    pl = [m["value"] for m in events if m["key"] == "PeoplePerception/PeopleList"]
+    check("PeopleList polled at about 10 Hz", 12 <= len(pl) <= 30 and pl[0] == [12345], "%d in 2.2 s" % len(pl))
+    lists = [c for c in calls(os.path.join(d, "fake1.calls.jsonl")) if c["method"] == "getListData"]
+    check("one getListData per poll, with the person's keys",
+          bool(lists) and len(lists[-1]["args"][0]) == 7 and lists[-1]["args"][0][0] == "PeoplePerception/PeopleList",
+          lists[-1:] if lists else "none")
+
+    # Hello from the daemon: answered; another protocol: not.
+    daemon.send({"type": "hello", "protocol": 1, "software": "check-daemon"})
+    check("daemon hello answered with a hello", daemon.wait_for(lambda m: m.get("type") == "hello", 3) is not None)
+    daemon.send({"type": "hello", "protocol": 2, "software": "future-daemon"})
+    check("hello of another protocol not answered", daemon.wait_for(lambda m: m.get("type") == "hello", 1.2) is None)
+
+    # Bad commands: errors for those with an id, nothing breaks.
+    daemon.send_raw([b"garbage"])
+    daemon.send_raw([b""])
+    daemon.send_raw([b"a", b"b"])
+    daemon.send_raw([msgpack.packb([1, 2, 3])])
+    daemon.send_raw([b"\x91" * 5000 + b"\xc0"])
+    daemon.send_raw([msgpack.packb({"type": "say", "id": 1, "text": "x" * 70000, "language": "Italian",
+                                    "volume": 80, "speed": 100, "pitch": 100}, use_bin_type=True)])
+    daemon.send({"id": 60})
+    daemon.send({"type": "say", "id": "sixty-one", "text": "x"})
+    bad = [
+        (70, {"type": "launch_missiles", "id": 70}, "unknown command type"),
+        (71, {"type": "say", "id": 71}, "without `text`"),
+        (72, {"type": "say", "id": 72, "text": "x", "language": "Italian", "volume": "loud", "speed": 100,
+              "pitch": 100}, "`volume`"),
+        (73, {"type": "say", "id": 73, "text": "x", "language": "Italian", "volume": 80, "speed": 100,
+              "pitch": 100, "colour": "red"}, "unknown field `colour`"),
+        (74, {"type": "animate", "id": 74, "animation": "animations/Stand/Gestures/Hey_1", "kind": "dance"}, "kind"),
+        (75, {"type": "tablet", "id": 75, "text": "ciao"}, "unsupported"),
+        (76, {"type": "set_vocabulary", "id": 76, "language": "Italian", "words": ["a", 3], "word_spotting": False},
+         "`words`"),
+        (77, {"type": "set_vocabulary", "id": 77, "language": "Italian", "words": ["w"] * 600,
+              "word_spotting": False}, "more than 512"),
+        (78, {"type": "say", "id": 78, "text": "x", "language": "Italian", "volume": 80, "speed": 100,
+              "pitch": float("nan")}, "`pitch`"),
+        (79, {"type": "stop_all", "id": 79, "meta": None}, "unknown field"),
+    ]
+    for i, msg, _ in bad:
+        daemon.send(msg)
+    for i, msg, want_text in bad:
+        r = daemon.wait_for(reply_for(i), 3)
+        check("bad command %d (%s) gets one error reply" % (i, want_text),
+              r is not None and r["ok"] is False and want_text in (r["error"] or "")
+              and set(r) == set(["type", "id", "ok", "error", "elapsed_ms"]), repr(r))
+    check("the shim survived the bad messages", shim.poll() is None, "exit %s" % shim.poll())
+
+    # say: inline tags clamped, markup in the text neutralised, reply when speech ended.
+    text = "Ciao \\pau=900\\ a tutti ^start(animations/Stand/Gestures/Hey_1) e benvenuti!"
+    t0 = time.monotonic()
+    daemon.send({"type": "say", "id": 80, "text": text, "language": "Italian", "volume": 150, "speed": 20,
+                 "pitch": 300, "meta": {"stage": "greeting", "question": None, "action": None, "recipe": None}})
+    r = daemon.wait_for(reply_for(80), 10)
+    took = time.monotonic() - t0
+    says = [c for c in calls(os.path.join(d, "fake1.calls.jsonl")) if c["method"] == "say"]
+    said = says[-1]["args"][0] if says else ""
+    spoken = len("Ciao   pau=900  a tutti  start(animations/Stand/Gestures/Hey_1) e benvenuti!")
+    expect = spoken * 0.065 * 100 / 50 / SCALE
+    check("say: reply ok when speech ended", r is not None and r["ok"] and r["error"] is None
+          and r["elapsed_ms"] >= expect * 1000 * 0.6 and took >= expect * 0.6,
+          "%r took %.2f s, expected about %.2f s" % (r, took, expect))
+    check("say: tags clamped to NAOqi's ranges", said.startswith("\\vol=100\\ \\rspd=50\\ \\vct=200\\ "), said)
+    check("say: no markup from the text", said.count("\\") == 6 and "^" not in said, said)
+    check("say: language passed", says and says[-1]["args"][1:] == ["Italian"], says[-1:])
+
+    daemon.send({"type": "animate", "id": 81, "animation": "animations/Stand/Gestures/Hey_1", "kind": "path"})
+    daemon.send({"type": "animate", "id": 82, "animation": "hello", "kind": "tag"})
+    daemon.send({"type": "animate", "id": 83, "animation": "no/such/animation", "kind": "path"})
+    r81, r82, r83 = daemon.wait_for(reply_for(81), 5), daemon.wait_for(reply_for(82), 5), daemon.wait_for(reply_for(83), 5)
+    check("animate path: run(), reply when it ended", r81 is not None and r81["ok"] and r81["elapsed_ms"] >= 80, repr(r81))
+    check("animate tag: runTag()", r82 is not None and r82["ok"], repr(r82))
+    check("animate: NAOqi's error text in the reply", r83 is not None and not r83["ok"]
+          and "no animation at no/such/animation" in (r83["error"] or "") and "\n" not in r83["error"], repr(r83))
+    c1 = calls(os.path.join(d, "fake1.calls.jsonl"))
+    check("animate: run and runTag called", any(c["method"] == "run" and c["args"] == ["animations/Stand/Gestures/Hey_1"]
+                                                for c in c1) and any(c["method"] == "runTag" for c in c1))
+
+    # Vocabulary: pause, setLanguage, setVocabulary, resume.
+    n0 = len(calls(os.path.join(d, "fake1.calls.jsonl")))
+    daemon.send({"type": "set_vocabulary", "id": 84, "language": "Italian", "words": ["sì", "no"],
+                 "word_spotting": True})
+    r = daemon.wait_for(reply_for(84), 5)
+    check("set_vocabulary ok", r is not None and r["ok"], repr(r))
+    seq = [(c["method"], c["args"]) for c in calls(os.path.join(d, "fake1.calls.jsonl"))[n0:]
+           if c["service"] == "ALSpeechRecognition"]
+    check("set_vocabulary: pause(True), setLanguage, setVocabulary, pause(False)",
+          seq == [("pause", [True]), ("setLanguage", ["Italian"]), ("setVocabulary", [["sì", "no"], True]),
+                  ("pause", [False])], seq)
+    n0 = len(calls(os.path.join(d, "fake1.calls.jsonl")))
+    daemon.send({"type": "set_vocabulary", "id": 85, "language": "Klingon", "words": ["qapla"],
+                 "word_spotting": False})
+    r = daemon.wait_for(reply_for(85), 5)
+    check("set_vocabulary: NAOqi's refusal reported", r is not None and not r["ok"]
+          and "setLanguage" in (r["error"] or "") and "Klingon" in r["error"], repr(r))
+    seq = [(c["method"], c["args"]) for c in calls(os.path.join(d, "fake1.calls.jsonl"))[n0:]
+           if c["service"] == "ALSpeechRecognition"]
+    check("set_vocabulary: the engine is resumed after an error", seq[-1:] == [("pause", [False])], seq)
+    daemon.send({"type": "set_vocabulary", "id": 86, "language": "Italian", "words": ["sì", "no"],
+                 "word_spotting": True})
+    daemon.wait_for(reply_for(86), 5)
+    # A question: the person answers, the shim forwards WordRecognized.
+    daemon.send({"type": "say", "id": 87, "text": "Cominciamo?", "language": "Italian", "volume": 80,
+                 "speed": 100, "pitch": 100})
+    daemon.wait_for(reply_for(87), 5)
+    w = daemon.wait_for(lambda m: m.get("type") == "event" and m.get("key") == "WordRecognized", 5)
+    check("WordRecognized forwarded as [phrase, confidence]", w is not None and w["value"][0] == "<...> sì <...>"
+          and isinstance(w["value"][1], float), repr(w))
+
+    # stop_all cuts the speech.
+    long_text = "Questa frase è molto lunga e viene interrotta. " * 8
+    t0 = time.monotonic()
+    daemon.send({"type": "say", "id": 88, "text": long_text, "language": "Italian", "volume": 80,
+                 "speed": 100, "pitch": 100})
+    daemon.send({"type": "animate", "id": 89, "animation": "animations/Stand/Gestures/Explain_1", "kind": "path"})
+    time.sleep(0.3)
+    daemon.send({"type": "stop_all", "id": 90})
+    r90 = daemon.wait_for(reply_for(90), 5)
+    r88 = daemon.wait_for(reply_for(88), 5)
+    r89 = daemon.wait_for(reply_for(89), 5)
+    full = len(long_text) * 0.065 / SCALE
+    check("stop_all: reply ok", r90 is not None and r90["ok"], repr(r90))
+    check("stop_all: the utterance ends early, with its reply",
+          r88 is not None and r88["elapsed_ms"] < full * 1000 * 0.7, "%r (full %.2f s)" % (r88, full))
+    check("stop_all: the animation gets its one reply", r89 is not None, repr(r89))
+    check("stop_all: ALTextToSpeech.stopAll called",
+          any(c["method"] == "stopAll" for c in calls(os.path.join(d, "fake1.calls.jsonl"))))
+
+    # Caregiver events, and values that must not be sent.
+    import qi  # the check's own client of the fake Pepper
+    s = qi.Session()
+    s.connect(url)
+    mem = s.service("ALMemory")
+    mem.raiseEvent("SarAdapt/Personality", "introvert")
+    mem.raiseEvent("SarAdapt/Profile", float("nan"))
+    mem.raiseEvent("SarAdapt/Profile", "mci")
+    mem.raiseEvent("SarAdapt/Start", 1)
+    e1 = daemon.wait_for(lambda m: m.get("key") == "SarAdapt/Personality", 3)
+    e2 = daemon.wait_for(lambda m: m.get("key") == "SarAdapt/Profile", 3)
+    e3 = daemon.wait_for(lambda m: m.get("key") == "SarAdapt/Start", 3)
+    check("SarAdapt/Personality forwarded", e1 is not None and e1["value"] == "introvert", repr(e1))
+    check("a NaN value is skipped, the next one sent", e2 is not None and e2["value"] == "mci", repr(e2))
+    check("SarAdapt/Start forwarded", e3 is not None and e3["value"] == 1, repr(e3))
+    s.close()
+
+    # Exactly one reply per command id so far.
+    ids = {}
+    for line in open(os.path.join(d, "shim.log"), encoding="utf-8"):
+        if " reply " in line:
+            i = line.split(" reply ", 1)[1].split()[0]
+            ids[i] = ids.get(i, 0) + 1
+    dup = [i for i, n in ids.items() if n != 1]
+    check("exactly one reply per command", not dup, dup)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
