@@ -178,7 +178,7 @@ impl Config {
         let mut c = Checker::new(file);
         let d = &self.daemon;
         c.range("daemon.rate_hz", d.rate_hz, 1.0, 1000.0);
-        c.range("daemon.qtable_poll_s", d.qtable_poll_s, 0.1, 3600.0);
+        c.range("daemon.qtable_poll_s", d.qtable_poll_s, 0.05, 3600.0);
         c.range("daemon.stats_interval_s", d.stats_interval_s, 1.0, 86400.0);
         c.range("daemon.time_scale", d.time_scale, 0.01, 1000.0);
         if !["error", "warn", "info", "debug", "trace"].contains(&d.log_level.as_str()) {

@@ -37,6 +37,8 @@
 //! [`train::train`] -> [`qtable::QTable`] file -> [`policy::Policy`] ->
 //! [`eval::evaluate`].
 
+#![forbid(unsafe_code)]
+
 pub mod answer;
 pub mod assets;
 pub mod cli;

@@ -64,6 +64,8 @@ pub struct RunSummary {
     pub events_rejected: u64,
     pub records_written: u64,
     pub record_errors: u64,
+    /// Records dropped because the writer's queue was full.
+    pub records_dropped: u64,
     pub qtables_loaded: u64,
     pub qtables_refused: u64,
     pub robot_lost: u64,
@@ -235,7 +237,11 @@ async fn main_loop(cfg: Config, opts: RunOptions) -> Result<RunSummary, String> 
     let scale = cfg.daemon.time_scale;
     let state = config::state_dir(&cfg.daemon);
     let runtime = config::runtime_dir(&cfg.daemon);
-    crate::fsutil::private_dir(&state).map_err(|e| format!("cannot create state directory {}: {e}", state.display()))?;
+    // A read-only or full state directory must not keep the robot from
+    // playing: the error is logged and the sessions run unrecorded.
+    if let Err(e) = crate::fsutil::private_dir(&state) {
+        error!("cannot prepare state directory {}: {e} (sessions will run; records may not be written)", state.display());
+    }
     let ev = if cfg.endpoints.events.is_empty() { config::default_endpoint(&runtime, "events") } else { cfg.endpoints.events.clone() };
     let cmd = if cfg.endpoints.commands.is_empty() { config::default_endpoint(&runtime, "commands") } else { cfg.endpoints.commands.clone() };
     let ev = Endpoint::parse(&ev, cfg.endpoints.allow_remote).map_err(|e| format!("endpoints.events: {e}"))?;
@@ -487,8 +493,18 @@ impl Shell {
         self.personality = self.caregiver.personality.or_else(|| Personality::from_label(&s.personality)).unwrap_or(Personality::Extrovert);
         self.profile = self.caregiver.profile.or_else(|| Profile::from_label(&s.profile)).unwrap_or(Profile::Healthy);
         let language = Language::from_code(&s.language).unwrap_or(Language::It);
+        // A daemon restarted within the same second (a crash, systemd's
+        // restart) must not reuse an id whose file exists: that session
+        // would go unrecorded.
+        let stamp = utc_stamp(wall());
+        let mut n = self.summary.sessions + 1;
+        let mut session_id = format!("{stamp}-{n:03}");
+        while n < self.summary.sessions + 1000 && self.writer.dir.join(records::file_name(&session_id)).exists() {
+            n += 1;
+            session_id = format!("{stamp}-{n:03}");
+        }
         let setup = Setup {
-            session_id: format!("{}-{:03}", utc_stamp(wall()), self.summary.sessions + 1),
+            session_id,
             personality: self.personality,
             profile: self.profile,
             recipe: self.assets.recipe.clone(),
@@ -602,6 +618,7 @@ impl Shell {
         summary.events_dropped = LinkCounters::get(&c.events_dropped);
         summary.records_written = self.writer.counters.written.load(std::sync::atomic::Ordering::Relaxed);
         summary.record_errors = self.writer.counters.errors.load(std::sync::atomic::Ordering::Relaxed);
+        summary.records_dropped = self.writer.counters.dropped.load(std::sync::atomic::Ordering::Relaxed);
         if let Ok(rd) = std::fs::read_dir(&self.writer.dir) {
             let mut files: Vec<PathBuf> = rd
                 .filter_map(|e| e.ok().map(|e| e.path()))

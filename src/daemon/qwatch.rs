@@ -1,13 +1,14 @@
 //! The Q-tables in force, and picking up new ones copied in by hand.
 //!
 //! `<qtable_dir>/healthy.qtable` and `mci.qtable` are checked every
-//! `qtable_poll_s` (and on SIGHUP). A file whose size, modification time or
-//! inode changed is read (size-limited) and fully checked; a valid table is
-//! swapped in between ticks, an invalid one (partial copy, corrupt,
-//! mismatched) is refused with an error naming the file and the reason, and
-//! the table in force stays. A file is only re-examined when it changes
-//! again, so a refusal is logged once. At start a missing or invalid file
-//! means the table built into the binary, with a loud warning.
+//! `qtable_poll_s` (and on SIGHUP). A file whose size, modification time,
+//! status-change time or inode changed is read (size-limited) and fully
+//! checked; a valid table is swapped in between ticks, an invalid one
+//! (partial copy, corrupt, mismatched) is refused with an error naming the
+//! file and the reason, and the table in force stays. A file is only
+//! re-examined when it changes again, so a refusal is logged once. At start
+//! a missing or invalid file means the table built into the binary, with a
+//! loud warning.
 
 use crate::game::Profile;
 use crate::qtable::QTable;
@@ -34,26 +35,32 @@ pub fn builtin(p: Profile) -> Option<QTable> {
     .ok()
 }
 
+/// What tells a changed file: size, modification time, inode, and the
+/// status-change time, which no copy can set back (`cp -p` and `rsync -t`
+/// keep the source's mtime, so a same-sized table copied in place would
+/// otherwise go unnoticed).
 #[derive(Debug, Clone, PartialEq)]
 struct Signature {
     len: u64,
     mtime: Option<SystemTime>,
     ino: u64,
+    ctime: (i64, i64),
 }
 
 fn signature(path: &Path) -> Option<Signature> {
     let m = std::fs::metadata(path).ok()?;
     #[cfg(unix)]
-    let ino = {
+    let (ino, ctime) = {
         use std::os::unix::fs::MetadataExt;
-        m.ino()
+        (m.ino(), (m.ctime(), m.ctime_nsec()))
     };
     #[cfg(not(unix))]
-    let ino = 0;
+    let (ino, ctime) = (0, (0, 0));
     Some(Signature {
         len: m.len(),
         mtime: m.modified().ok(),
         ino,
+        ctime,
     })
 }
 

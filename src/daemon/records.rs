@@ -3,12 +3,13 @@
 //! flushed and `fdatasync`ed, so a crash loses at most the record being
 //! written. Files are created 0600 in `<state>/sessions` (0700). A failing
 //! disk (read-only, full) is logged and counted; the session goes on and
-//! nothing already written is touched (files are only ever appended to).
+//! nothing already written is touched (files are only ever appended to,
+//! and a record only partly written on a full disk is cut off again).
 
 use crate::session::Record;
 use log::{error, info};
 use std::fs::File;
-use std::io::Write;
+use std::io::{Seek, SeekFrom, Write};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{sync_channel, Receiver, SyncSender, TrySendError};
@@ -83,7 +84,8 @@ impl Drop for RecordWriter {
     }
 }
 
-fn file_name(session: &str) -> String {
+/// The file a session's records go to, in the sessions directory.
+pub fn file_name(session: &str) -> String {
     let safe: String = session
         .chars()
         .map(|c| {
@@ -125,17 +127,38 @@ fn writer(dir: PathBuf, rx: Receiver<Record>, c: Arc<RecordCounters>) {
             current = Some((session.clone(), f));
         }
         let is_end = matches!(r, Record::End { .. });
-        if let Some((_, Some(f))) = &mut current {
-            let mut line = r.to_line();
-            line.push('\n');
-            match f.write_all(line.as_bytes()).and_then(|_| f.sync_data()) {
-                Ok(()) => {
-                    c.written.fetch_add(1, Ordering::Relaxed);
+        if let Some((_, slot)) = &mut current {
+            let mut cut_failed = false;
+            if let Some(f) = slot.as_mut() {
+                let mut line = r.to_line();
+                line.push('\n');
+                // Where this record starts: a failed write (disk full) may
+                // leave part of the line, which is cut off again so that the
+                // file never holds a torn record before a whole one.
+                let start = f.stream_position();
+                match f.write_all(line.as_bytes()).and_then(|_| f.sync_data()) {
+                    Ok(()) => {
+                        c.written.fetch_add(1, Ordering::Relaxed);
+                    }
+                    Err(e) => {
+                        c.errors.fetch_add(1, Ordering::Relaxed);
+                        error!(
+                            "cannot write session record for {session}: {e} (session continues)"
+                        );
+                        let undone = start.and_then(|pos| {
+                            f.set_len(pos)?;
+                            f.seek(SeekFrom::Start(pos))?;
+                            f.sync_data()
+                        });
+                        if let Err(e) = undone {
+                            error!("cannot cut a partly written record from the session file of {session}: {e}; not writing to it any more");
+                            cut_failed = true;
+                        }
+                    }
                 }
-                Err(e) => {
-                    c.errors.fetch_add(1, Ordering::Relaxed);
-                    error!("cannot write session record for {session}: {e} (session continues)");
-                }
+            }
+            if cut_failed {
+                *slot = None;
             }
         }
         if is_end {

@@ -156,3 +156,86 @@ pub fn signal(c: &Child, sig: &str) {
 pub fn read_json(p: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(p).unwrap_or_default()).unwrap_or(serde_json::Value::Null)
 }
+
+// ---- Added for tests/reliability.rs (faults, soak, security, figures). ----
+
+/// Copies the shipped Q-tables into `<tmp>/qtables`.
+pub fn install_qtables(tmp: &Tmp) {
+    std::fs::create_dir_all(tmp.path("qtables")).unwrap();
+    for m in ["healthy", "mci"] {
+        std::fs::copy(repo().join(format!("assets/qtables/{m}.qtable")), tmp.path(&format!("qtables/{m}.qtable"))).unwrap();
+    }
+}
+
+/// Starts `sar-adapt run` in `tmp` with `config` (written to
+/// `<tmp>/config.toml`), the usual private directories, stderr to
+/// `<tmp>/<log>`; waits until the events socket exists.
+pub fn spawn_daemon(tmp: &Tmp, config: &str, extra: &[&str], log: &str) -> Child {
+    let cfg = tmp.path("config.toml");
+    std::fs::write(&cfg, config).unwrap();
+    let _ = std::fs::remove_file(tmp.path("run/events.sock"));
+    let mut c = Command::new(bin());
+    c.args(["run", "--config", cfg.to_str().unwrap()])
+        .args(["--state-dir", tmp.path("state").to_str().unwrap()])
+        .args(["--runtime-dir", tmp.path("run").to_str().unwrap()])
+        .args(["--qtable-dir", tmp.path("qtables").to_str().unwrap()])
+        .args(["--summary", tmp.path("summary.json").to_str().unwrap()])
+        .args(extra)
+        .stdout(std::fs::File::create(tmp.path(&format!("{log}.out"))).unwrap())
+        .stderr(std::fs::File::create(tmp.path(log)).unwrap())
+        .stdin(Stdio::null());
+    let child = c.spawn().unwrap();
+    wait_for(Duration::from_secs(10), || tmp.path("run/events.sock").exists());
+    child
+}
+
+/// A rig whose daemon runs with the given config text (not the default one).
+pub fn daemon_with(name: &str, config: &str, extra: &[&str]) -> Rig {
+    let tmp = Tmp::new(name);
+    install_qtables(&tmp);
+    let daemon = spawn_daemon(&tmp, config, extra, "daemon.log");
+    Rig { tmp, daemon }
+}
+
+/// Starts the simulator against the rig's sockets, its stdout and stderr
+/// in `<tag>.out` and `<tag>.log` (no transcript unless asked).
+pub fn spawn_sim(tmp: &Tmp, tag: &str, user_model: &str, speed: f64, seed: u64, sessions: Option<u32>, transcript: bool) -> Child {
+    let mut c = Command::new(bin());
+    c.args(["sim", "--events", &format!("ipc://{}/run/events.sock", tmp.0.display())])
+        .args(["--commands", &format!("ipc://{}/run/commands.sock", tmp.0.display())])
+        .args(["--user-model", user_model, "--speed", &speed.to_string(), "--seed", &seed.to_string()]);
+    if transcript {
+        c.arg("--transcript");
+    }
+    if let Some(n) = sessions {
+        c.args(["--sessions", &n.to_string()]);
+    }
+    c.stdout(std::fs::File::create(tmp.path(&format!("{tag}.out"))).unwrap())
+        .stderr(std::fs::File::create(tmp.path(&format!("{tag}.log"))).unwrap())
+        .stdin(Stdio::null())
+        .spawn()
+        .unwrap()
+}
+
+/// One `kB` field of /proc/<pid>/status (`VmRSS`, `VmHWM`, ...).
+pub fn proc_status_kb(pid: u32, field: &str) -> Option<u64> {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    s.lines().find(|l| l.starts_with(&format!("{field}:")))?.split_whitespace().nth(1)?.parse().ok()
+}
+
+/// Open file descriptors of a process.
+pub fn fd_count(pid: u32) -> Option<usize> {
+    std::fs::read_dir(format!("/proc/{pid}/fd")).ok().map(|rd| rd.count())
+}
+
+/// Whether this process runs as root (mounts for the read-only / full disk tests).
+pub fn is_root() -> bool {
+    use std::os::unix::fs::MetadataExt;
+    std::fs::metadata("/proc/self").map(|m| m.uid() == 0).unwrap_or(false)
+}
+
+/// The permission bits of a path.
+pub fn mode(p: &Path) -> u32 {
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::metadata(p).map(|m| m.permissions().mode() & 0o777).unwrap_or(0)
+}

@@ -1,0 +1,1674 @@
+//! Reliability and security (issue 6: faults, soak, security, figures):
+//! the real `sar-adapt run` and `sar-adapt sim` as processes over real
+//! ipc sockets, with faults injected from here: a flood of events, the
+//! shim killed and restarted, a robot call that never replies, a state
+//! directory gone read-only or full, Q-tables replaced by broken copies,
+//! the daemon killed with SIGKILL, a long soak; then the security walls
+//! (socket and file permissions, loopback-only tcp, size limits, no
+//! `unsafe`).
+//!
+//! The normal suite runs shortened versions (about 3 minutes in all on
+//! two shared cores; the scenarios run one at a time so that their timing
+//! figures do not disturb each other) and prints a figures table at the
+//! end (`--nocapture`). The full-length runs, with the same table:
+//!
+//! ```text
+//! cargo test --release --test reliability -- --ignored --nocapture figures
+//! ```
+//!
+//! The read-only and full state directory use tmpfs mounts (root); without
+//! them only the read-only case runs, with permissions (chmod 0500).
+
+mod common;
+
+use common::*;
+use sar_adapt::model::{Action, Schema, State};
+use sar_adapt::qtable::{Provenance, QTable};
+use sar_adapt::rng::Rng;
+use sar_adapt::session::{self, Record, SessionFile};
+use sar_adapt::wire::{self, DaemonMessage, ShimMessage};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+// ---------------------------------------------------------------- lengths
+
+/// How long each scenario runs.
+#[derive(Debug, Clone, Copy)]
+struct Len {
+    full: bool,
+    /// Seconds of the 50,000 events/s flood.
+    flood_s: f64,
+    /// Shim kills (and restarts) during one game.
+    shim_kills: u32,
+    /// Q-table replacements.
+    qtable_swaps: u32,
+    /// SIGKILLs of the daemon at random moments.
+    daemon_kills: u32,
+    /// SIGTERMs at random moments.
+    daemon_terms: u32,
+    /// Sessions of the soak, in one daemon run.
+    soak_sessions: u64,
+}
+
+const SHORT: Len = Len { full: false, flood_s: 10.0, shim_kills: 8, qtable_swaps: 200, daemon_kills: 6, daemon_terms: 3, soak_sessions: 100 };
+const FULL: Len = Len { full: true, flood_s: 60.0, shim_kills: 20, qtable_swaps: 1000, daemon_kills: 10, daemon_terms: 5, soak_sessions: 1000 };
+
+/// Events per second of the flood.
+const FLOOD_RATE: u64 = 50_000;
+
+// ---------------------------------------------------------------- figures
+
+/// What one scenario did, for the figures table.
+#[derive(Debug, Clone, Default)]
+struct Fig {
+    /// Hostile or unusual inputs sent (events, garbage frames, table copies, files).
+    inputs: u64,
+    /// Faults injected (kills, hangs, read-only or full disk, stalls).
+    faults: u64,
+    sessions: u64,
+    records_lost: u64,
+    panics: u64,
+    /// Peak resident set of the daemon (VmHWM), kB.
+    peak_rss_kb: u64,
+    jitter_p99_ms: f64,
+    jitter_max_ms: f64,
+    missed_ticks: u64,
+}
+
+#[derive(Debug, Clone)]
+struct Row {
+    name: &'static str,
+    secs: f64,
+    fig: Fig,
+    note: String,
+}
+
+/// Scenarios of the short suite; the table is printed when all have reported.
+const SHORT_SCENARIOS: usize = 8;
+static ROWS: Mutex<Vec<Row>> = Mutex::new(Vec::new());
+static DONE: AtomicUsize = AtomicUsize::new(0);
+/// The scenarios run one at a time: their timing must not disturb each other.
+static SERIAL: Mutex<()> = Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+fn row_line(r: &Row) -> String {
+    let f = &r.fig;
+    format!(
+        "{:<22} {:>7.1} {:>9} {:>7} {:>8} {:>6} {:>6} {:>9.1} {:>8.2} {:>8.2} {:>6}  {}",
+        r.name,
+        r.secs,
+        f.inputs,
+        f.faults,
+        f.sessions,
+        f.records_lost,
+        f.panics,
+        f.peak_rss_kb as f64 / 1024.0,
+        f.jitter_p99_ms,
+        f.jitter_max_ms,
+        f.missed_ticks,
+        r.note
+    )
+}
+
+fn table(rows: &[Row], title: &str) -> String {
+    let mut s = format!("\n== sar-adapt reliability figures ({title}, sar-adapt {}) ==\n", sar_adapt::VERSION);
+    s += &format!(
+        "{:<22} {:>7} {:>9} {:>7} {:>8} {:>6} {:>6} {:>9} {:>8} {:>8} {:>6}  {}\n",
+        "scenario", "time s", "inputs", "faults", "sessions", "lost", "panics", "peak MB", "p99 ms", "max ms", "missed", "notes"
+    );
+    let mut total = Fig::default();
+    for r in rows {
+        s += &row_line(r);
+        s.push('\n');
+        total.inputs += r.fig.inputs;
+        total.faults += r.fig.faults;
+        total.sessions += r.fig.sessions;
+        total.records_lost += r.fig.records_lost;
+        total.panics += r.fig.panics;
+        total.peak_rss_kb = total.peak_rss_kb.max(r.fig.peak_rss_kb);
+        total.jitter_p99_ms = total.jitter_p99_ms.max(r.fig.jitter_p99_ms);
+        total.jitter_max_ms = total.jitter_max_ms.max(r.fig.jitter_max_ms);
+        total.missed_ticks += r.fig.missed_ticks;
+    }
+    let secs = rows.iter().map(|r| r.secs).sum();
+    s += &row_line(&Row { name: "TOTAL (worst)", secs, fig: total, note: String::new() });
+    s.push('\n');
+    s
+}
+
+/// Counts a short-suite scenario as done (even when it failed) and prints
+/// the table once all of them are.
+struct Report(Option<Row>);
+
+impl Drop for Report {
+    fn drop(&mut self) {
+        let mut rows = ROWS.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(r) = self.0.take() {
+            eprintln!("{}", row_line(&r));
+            rows.push(r);
+        }
+        if DONE.fetch_add(1, Ordering::SeqCst) + 1 == SHORT_SCENARIOS {
+            let failed = SHORT_SCENARIOS - rows.len();
+            let mut t = table(&rows, "short suite");
+            if failed > 0 {
+                t += &format!("({failed} scenario(s) failed and are not in the table)\n");
+            }
+            eprintln!("{t}");
+        }
+    }
+}
+
+fn short(f: impl FnOnce(&Len) -> Row) {
+    let mut report = Report(None);
+    let _g = serial();
+    report.0 = Some(f(&SHORT));
+}
+
+// ---------------------------------------------------------------- helpers
+
+fn wall() -> f64 {
+    SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_secs_f64()).unwrap_or(0.0)
+}
+
+/// A config file: every test writes the sections it needs.
+fn config(daemon: &str, endpoints: &str, session: &str, game: &str) -> String {
+    format!("[daemon]\n{daemon}\n[endpoints]\n{endpoints}\n[session]\n{session}\n[game]\n{game}\n")
+}
+
+const QUICK_SESSIONS: &str = "start = \"immediately\"\nstart_delay_s = 0\nbetween_sessions_s = 0";
+
+/// "panicked at" lines in every log of a test directory.
+fn panics(dir: &Path) -> u64 {
+    let mut n = 0;
+    for e in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+        let p = e.path();
+        if p.extension().is_some_and(|x| x == "log" || x == "out") {
+            n += std::fs::read_to_string(&p).unwrap_or_default().matches("panicked at").count() as u64;
+        }
+    }
+    n
+}
+
+fn logs(dir: &Path) -> String {
+    let mut s = String::new();
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir).into_iter().flatten().flatten().map(|e| e.path()).filter(|p| p.extension().is_some_and(|x| x == "log")).collect();
+    v.sort();
+    for p in v {
+        let text = std::fs::read_to_string(&p).unwrap_or_default();
+        let tail: Vec<&str> = text.lines().rev().take(40).collect();
+        s += &format!("---- {} (last lines)\n", p.display());
+        for l in tail.into_iter().rev() {
+            s += l;
+            s.push('\n');
+        }
+    }
+    s
+}
+
+/// A run summary without its list of files, for messages.
+fn brief(v: &serde_json::Value) -> String {
+    let mut v = v.clone();
+    if let Some(m) = v.as_object_mut() {
+        m.remove("session_files");
+    }
+    v.to_string()
+}
+
+fn u(v: &serde_json::Value, k: &str) -> u64 {
+    v[k].as_u64().unwrap_or(0)
+}
+
+fn jitter(v: &serde_json::Value) -> (f64, f64) {
+    (v["jitter"]["p99_ms"].as_f64().unwrap_or(f64::NAN), v["jitter"]["max_ms"].as_f64().unwrap_or(f64::NAN))
+}
+
+/// Stops the daemon with SIGTERM; the exit status and how long it took.
+fn term(c: &mut Child) -> (Option<std::process::ExitStatus>, Duration) {
+    let t = Instant::now();
+    signal(c, "TERM");
+    let s = wait_exit(c, Duration::from_secs(10));
+    (s, t.elapsed())
+}
+
+fn kill(c: &mut Child) {
+    let _ = c.kill();
+    let _ = c.wait();
+}
+
+/// Session files in a directory, oldest first.
+fn session_files(dir: &Path) -> Vec<PathBuf> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir).into_iter().flatten().flatten().map(|e| e.path()).filter(|p| p.extension().is_some_and(|x| x == "jsonl")).collect();
+    v.sort();
+    v
+}
+
+fn question_indices(f: &SessionFile) -> Vec<usize> {
+    f.records.iter().filter_map(|r| if let Record::Question { index, .. } = r { Some(*index) } else { None }).collect()
+}
+
+/// Records missing from a session file that was written without faults
+/// on the disk: the start, any question index skipped, and (when `ended`)
+/// the end; plus lines that do not parse.
+fn lost_records(f: &SessionFile, ended: bool) -> u64 {
+    let mut lost = f.bad_lines as u64;
+    if !matches!(f.records.first(), Some(Record::Start { .. })) {
+        lost += 1;
+    }
+    for (i, q) in question_indices(f).iter().enumerate() {
+        if *q != i {
+            lost += 1;
+        }
+    }
+    if ended && !f.complete {
+        lost += 1;
+    }
+    lost
+}
+
+/// Checks a session file line by line: only the last line may be torn.
+/// Returns the file read back and whether its last line was torn.
+fn read_back(p: &Path) -> (SessionFile, bool) {
+    let text = std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+    let lines: Vec<&str> = text.split_inclusive('\n').collect();
+    let mut torn = false;
+    for (i, l) in lines.iter().enumerate() {
+        let ok = l.ends_with('\n') && serde_json::from_str::<Record>(l.trim_end()).is_ok();
+        if !ok {
+            assert_eq!(i + 1, lines.len(), "{}: line {} of {} is damaged and is not the last: {l:?}", p.display(), i + 1, lines.len());
+            torn = true;
+        }
+    }
+    let f = session::read(p).unwrap();
+    assert!(f.bad_lines <= 1, "{}: {} bad lines", p.display(), f.bad_lines);
+    (f, torn)
+}
+
+/// The `loop:` stats lines of a log: (ticks, jitter p99 ms, jitter max ms).
+fn stats_lines(log: &str) -> Vec<(u64, f64, f64)> {
+    let mut v = Vec::new();
+    for l in log.lines() {
+        let Some(rest) = l.split("loop: ").nth(1) else { continue };
+        let num = |after: &str| -> Option<f64> { rest.split(after).nth(1)?.split_whitespace().next()?.trim_end_matches(',').parse().ok() };
+        let ticks = rest.split_whitespace().next().and_then(|t| t.parse().ok());
+        if let (Some(t), Some(p99), Some(max)) = (ticks, num("jitter p50 ").and(num(" p99 ")), num(" max ")) {
+            v.push((t, p99, max));
+        }
+    }
+    v
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(|a, b| a.total_cmp(b));
+    if v.is_empty() {
+        0.0
+    } else {
+        v[v.len() / 2]
+    }
+}
+
+/// A Q-table whose greedy action is `action` in every state; `seed` makes
+/// its checksum distinct.
+fn always(action: Action, seed: u64) -> QTable {
+    let mut h = sar_adapt::train::TrainConfig::default().hyperparameters();
+    h.seed = seed;
+    let prov = Provenance { user_model: "healthy".into(), hyperparameters: h, sar_adapt_version: sar_adapt::VERSION.into() };
+    let mut v = vec![0.0f32; State::COUNT * 3];
+    for s in 0..State::COUNT {
+        v[s * 3 + action.index()] = 1.0;
+    }
+    QTable::from_values(prov, v).unwrap()
+}
+
+/// The Q-table file's payload, as `src/qtable.rs` lays it out, for
+/// hand-made frames (schema mismatch, wrong version with a valid checksum).
+#[derive(serde::Serialize)]
+struct Payload {
+    schema: Schema,
+    provenance: Provenance,
+    values: Vec<f32>,
+}
+
+fn frame(version: u16, p: &Payload) -> Vec<u8> {
+    let body = rmp_serde::to_vec(p).unwrap();
+    let mut out = Vec::new();
+    out.extend_from_slice(sar_adapt::qtable::MAGIC);
+    out.extend_from_slice(&version.to_le_bytes());
+    out.extend_from_slice(&(body.len() as u32).to_le_bytes());
+    out.extend_from_slice(&body);
+    let crc = crc32fast::hash(&out);
+    out.extend_from_slice(&crc.to_le_bytes());
+    out
+}
+
+/// A tmpfs mounted over a directory for the test's life (root only).
+struct Mount(PathBuf);
+
+impl Mount {
+    fn tmpfs(dir: &Path, size: &str) -> Option<Mount> {
+        std::fs::create_dir_all(dir).ok()?;
+        let ok = Command::new("mount").args(["-t", "tmpfs", "-o", &format!("size={size},mode=0700"), "tmpfs"]).arg(dir).status().ok()?.success();
+        ok.then(|| Mount(dir.to_path_buf()))
+    }
+    fn remount(&self, opt: &str) {
+        let st = Command::new("mount").args(["-o", &format!("remount,{opt}")]).arg(&self.0).status().unwrap();
+        assert!(st.success(), "remount {opt} {}", self.0.display());
+    }
+}
+
+impl Drop for Mount {
+    fn drop(&mut self) {
+        let _ = Command::new("umount").arg("-l").arg(&self.0).status();
+    }
+}
+
+/// Fills a file system: writes `path` until the disk is full.
+fn fill(path: &Path) {
+    use std::io::Write;
+    let mut f = std::fs::File::create(path).unwrap();
+    let block = vec![0xa5u8; 4096];
+    while f.write_all(&block).is_ok() {}
+    let _ = f.sync_all();
+}
+
+fn sha(p: &Path) -> Vec<u8> {
+    std::fs::read(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+}
+
+// ---------------------------------------------------------------- 1. flood
+
+struct FloodStats {
+    sent: u64,
+    garbage: u64,
+    secs: f64,
+}
+
+/// The flood's frames: valid perception events for one person, with
+/// garbage mixed in (about one in ten).
+fn flood_frames(seed: u64) -> Vec<(Vec<u8>, bool)> {
+    let mut rng = Rng::seeded(seed);
+    let ev = |key: &str, value: rmpv::Value| wire::encode(&ShimMessage::Event { key: key.into(), value, ts: 1.7e9 });
+    let p = |leaf: &str| format!("PeoplePerception/Person/4242/{leaf}");
+    let mut out = Vec::new();
+    for i in 0..4000u64 {
+        if i % 10 == 9 {
+            let g: Vec<u8> = match i % 7 {
+                0 => (0..1 + rng.below(200)).map(|_| rng.next_u64() as u8).collect(),
+                1 => vec![0xc1; 8],
+                2 => Vec::new(),
+                3 => {
+                    let mut b = Vec::new();
+                    let m = rmpv::Value::Map(vec![("type".into(), "event".into()), ("key".into(), p("GazeDirection").into()), ("value".into(), 1.into()), ("ts".into(), f64::NAN.into())]);
+                    rmpv::encode::write_value(&mut b, &m).unwrap();
+                    b
+                }
+                4 => ev(&p("SmileProperties"), "broad".into()),
+                5 => ev(&p("LookingAtRobotScore"), f64::INFINITY.into()),
+                _ => {
+                    let mut b = wire::encode(&ShimMessage::Heartbeat { seq: i, ts: 1.0 });
+                    b.truncate(b.len() / 2);
+                    b
+                }
+            };
+            out.push((g, true));
+            continue;
+        }
+        let yaw = rng.normal(0.0, 0.2);
+        let pitch = rng.normal(0.0, 0.2);
+        let f = match i % 4 {
+            0 => ev(&p("GazeDirection"), rmpv::Value::Array(vec![yaw.into(), pitch.into()])),
+            1 => ev(&p("IsLookingAtRobot"), 1.into()),
+            2 => ev(&p("LookingAtRobotScore"), rng.f64().into()),
+            _ => ev(&p("SmileProperties"), rmpv::Value::Array(vec![rng.f64().into(), 0.9.into()])),
+        };
+        out.push((f, false));
+    }
+    out
+}
+
+fn flood_sender(endpoint: String, rate: u64, dur: Duration, seed: u64) -> FloodStats {
+    let frames = flood_frames(seed);
+    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+    rt.block_on(async move {
+        use zeromq::{Socket, SocketSend};
+        let mut push = zeromq::PushSocket::new();
+        push.connect(&endpoint).await.unwrap();
+        let t0 = Instant::now();
+        let (mut sent, mut garbage, mut i) = (0u64, 0u64, 0usize);
+        while t0.elapsed() < dur {
+            let due = (t0.elapsed().as_secs_f64() * rate as f64) as u64;
+            let mut batch = 0;
+            while sent < due && batch < 500 {
+                let (f, g) = &frames[i % frames.len()];
+                i += 1;
+                let _ = push.send(zeromq::ZmqMessage::from(f.clone())).await;
+                sent += 1;
+                batch += 1;
+                garbage += *g as u64;
+            }
+            if sent >= due {
+                tokio::time::sleep(Duration::from_millis(1)).await;
+            }
+        }
+        let secs = t0.elapsed().as_secs_f64();
+        tokio::time::sleep(Duration::from_millis(200)).await;
+        FloodStats { sent, garbage, secs }
+    })
+}
+
+fn flood(len: &Len) -> Row {
+    let t = Instant::now();
+    let cfg = config("stats_interval_s = 1", "", QUICK_SESSIONS, "");
+    let mut rig = daemon_with("flood", &cfg, &["--time-scale", "50", "--seed", "7"]);
+    let started = Instant::now();
+    let pid = rig.daemon.id();
+    let mut sim = spawn_sim(&rig.tmp, "sim", "healthy", 50.0, 7, None, false);
+    assert!(wait_for(Duration::from_secs(15), || rig.log().contains("session record")), "no session started: {}", logs(&rig.tmp.0));
+    let flood_from = wall();
+    let dur = Duration::from_secs_f64(len.flood_s);
+    let ep = rig.events();
+    let sender = std::thread::spawn(move || flood_sender(ep, FLOOD_RATE, dur, 11));
+    let t0 = Instant::now();
+    let mut samples: Vec<(f64, u64)> = Vec::new();
+    while !sender.is_finished() {
+        if let Some(kb) = proc_status_kb(pid, "VmRSS") {
+            samples.push((t0.elapsed().as_secs_f64(), kb));
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let fs = sender.join().unwrap();
+    let flood_to = wall();
+    // Then a burst as fast as two senders go: the queue fills, the drop
+    // counter grows, memory does not.
+    let burst: Vec<_> = (0..2)
+        .map(|k| {
+            let ep = rig.events();
+            std::thread::spawn(move || flood_sender(ep, 50_000_000, Duration::from_secs(2), 20 + k))
+        })
+        .collect();
+    while burst.iter().any(|b| !b.is_finished()) {
+        if let Some(kb) = proc_status_kb(pid, "VmRSS") {
+            samples.push((t0.elapsed().as_secs_f64(), kb));
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let burst: Vec<FloodStats> = burst.into_iter().map(|b| b.join().unwrap()).collect();
+    let burst_sent: u64 = burst.iter().map(|b| b.sent).sum();
+    let burst_garbage: u64 = burst.iter().map(|b| b.garbage).sum();
+    let burst_rate = burst_sent as f64 / burst.iter().map(|b| b.secs).fold(0.0, f64::max);
+    eprintln!("burst: {burst_sent} in 2 s = {burst_rate:.0}/s");
+    // The game goes on after the flood too.
+    let n_before = completed(&rig.sessions_dir());
+    assert!(wait_for(Duration::from_secs(20), || completed(&rig.sessions_dir()) > n_before), "no session completed after the flood: {}", logs(&rig.tmp.0));
+    let hwm = proc_status_kb(pid, "VmHWM").unwrap_or(0);
+    let ran = started.elapsed().as_secs_f64();
+    let (status, _) = term(&mut rig.daemon);
+    kill(&mut sim);
+    assert!(status.is_some_and(|s| s.success()), "daemon exit {status:?}: {}", logs(&rig.tmp.0));
+    let s = read_json(&rig.summary());
+    let log = rig.log();
+
+    let rate = fs.sent as f64 / fs.secs;
+    eprintln!("flood: sent {} ({} garbage) in {:.1} s = {:.0}/s; summary {}", fs.sent, fs.garbage, fs.secs, rate, brief(&s));
+    assert!(rate >= 0.9 * FLOOD_RATE as f64, "the flood reached only {rate:.0} events/s");
+    // Everything sent arrived and was either handled or counted.
+    let received = u(&s, "messages");
+    assert!(received >= fs.sent + burst_sent, "daemon received {received} < {} sent", fs.sent + burst_sent);
+    assert!(u(&s, "bad_messages") + u(&s, "events_rejected") >= (fs.garbage + burst_garbage) * 9 / 10, "garbage not counted: {s}");
+    // Memory: bounded and flat.
+    let max = samples.iter().map(|x| x.1).max().unwrap_or(0);
+    let settled: Vec<u64> = samples.iter().filter(|x| x.0 >= 3.0 && x.0 <= len.flood_s).map(|x| x.1).collect();
+    let growth = settled.iter().max().unwrap_or(&0).saturating_sub(*settled.first().unwrap_or(&0));
+    eprintln!("flood: RSS max {max} kB, growth after 3 s {growth} kB, VmHWM {hwm} kB");
+    assert!(max < 40 * 1024, "RSS {max} kB during the flood");
+    assert!(growth < 1024, "RSS grew {growth} kB after the first 3 s of the flood: {samples:?}");
+    // Ticks kept their rate, every stats period (1 s) of the flood too.
+    let ticks = u(&s, "ticks");
+    assert!(ticks as f64 >= 0.95 * ran * 10.0 - 2.0, "{ticks} ticks in {ran:.1} s at 10 Hz");
+    let per: Vec<u64> = stats_lines(&log).iter().map(|x| x.0).collect();
+    assert!(per.len() as f64 >= len.flood_s - 1.0, "stats lines {per:?}");
+    assert!(per.iter().skip(1).all(|n| *n >= 9), "ticks per 1-s period: {per:?}");
+    let (p99, jmax) = jitter(&s);
+    let missed = u(&s, "missed_ticks");
+    assert!(p99 < 20.0, "jitter p99 {p99} ms");
+    assert!(missed <= 2, "{missed} ticks missed");
+    // The game went on: sessions that ran inside the flood completed all 8 questions.
+    let mut inside = 0;
+    let mut lost = 0;
+    for p in session_files(&rig.sessions_dir()) {
+        let f = session::read(&p).unwrap();
+        let Some(Record::Start { at: a, .. }) = f.records.first() else { panic!("{}: no start", p.display()) };
+        let last = f.records.last().unwrap();
+        if let Record::End { at: b, reason, .. } = last {
+            assert!(reason == "completed" || reason == "stopped", "{}: {reason}", p.display());
+            if reason == "completed" {
+                assert_eq!(question_indices(&f), (0..8).collect::<Vec<_>>(), "{}", p.display());
+                if *a >= flood_from && *b <= flood_to {
+                    inside += 1;
+                }
+            }
+        }
+        lost += lost_records(&f, false);
+    }
+    assert!(inside >= 1 || len.flood_s < 5.0, "no whole session inside the flood");
+    assert_eq!(lost, 0);
+    let p = panics(&rig.tmp.0);
+    assert_eq!(p, 0);
+    Row {
+        name: "flood 50k ev/s",
+        secs: t.elapsed().as_secs_f64(),
+        fig: Fig { inputs: fs.sent + burst_sent, faults: 0, sessions: u(&s, "sessions"), records_lost: lost, panics: p, peak_rss_kb: hwm, jitter_p99_ms: p99, jitter_max_ms: jmax, missed_ticks: missed },
+        note: format!("{:.0}/s for {:.0} s + burst {:.0}/s for 2 s; dropped on a full queue {}; {} games inside", rate, fs.secs, burst_rate, u(&s, "events_dropped"), inside),
+    }
+}
+
+#[test]
+fn flood_of_50k_events_per_second_keeps_memory_ticks_and_the_game() {
+    short(flood);
+}
+
+// ---------------------------------------------------------------- 2. shim restarts
+
+fn shim_restarts(len: &Len) -> Row {
+    let t = Instant::now();
+    // One game: no second session for hours (scaled).
+    let cfg = config("stats_interval_s = 5", "heartbeat_s = 0.25\nshim_timeout_s = 1.5", "start = \"immediately\"\nstart_delay_s = 0\nbetween_sessions_s = 86400\npause_timeout_s = 60", "");
+    // The game must outlast the kills: about 20 s of play at scale 10, 10 s at 20.
+    let scale = if len.full { 10.0 } else { 20.0 };
+    let sc = scale.to_string();
+    let mut rig = daemon_with("shimkill", &cfg, &["--time-scale", &sc, "--seed", "21"]);
+    let pid = rig.daemon.id();
+    let mut rng = Rng::seeded(2024);
+    let mut sim = spawn_sim(&rig.tmp, "sim0", "healthy", scale, 100, None, false);
+    assert!(wait_for(Duration::from_secs(15), || rig.log().contains("session record")), "{}", logs(&rig.tmp.0));
+    let mut during_game = 0;
+    let mut notice = Vec::new();
+    for i in 1..=len.shim_kills {
+        std::thread::sleep(Duration::from_secs_f64(0.3 + 0.7 * rng.f64()));
+        let lost_before = rig.log().matches("robot lost: no message").count();
+        let connected_before = rig.log().matches("robot connected").count();
+        let in_game = !rig.session_files().first().and_then(|f| session::read(f).ok()).is_some_and(|f| f.complete);
+        let k = Instant::now();
+        kill(&mut sim);
+        let noticed = wait_for(Duration::from_secs(3), || rig.log().matches("robot lost: no message").count() > lost_before);
+        let took = k.elapsed().as_secs_f64();
+        assert!(noticed && took <= 2.0, "kill {i}: loss noticed {noticed} after {took:.2} s: {}", logs(&rig.tmp.0));
+        notice.push(took);
+        during_game += in_game as u32;
+        sim = spawn_sim(&rig.tmp, &format!("sim{i}"), "healthy", scale, 100 + i as u64, None, false);
+        assert!(wait_for(Duration::from_secs(10), || rig.log().matches("robot connected").count() > connected_before), "kill {i}: not reconnected: {}", logs(&rig.tmp.0));
+    }
+    // The game finishes by itself.
+    assert!(
+        wait_for(Duration::from_secs(90), || rig.session_files().first().and_then(|f| session::read(f).ok()).is_some_and(|f| f.complete)),
+        "the game did not end: {}",
+        logs(&rig.tmp.0)
+    );
+    let hwm = proc_status_kb(pid, "VmHWM").unwrap_or(0);
+    let (status, took) = term(&mut rig.daemon);
+    kill(&mut sim);
+    assert!(status.is_some_and(|s| s.success()) && took < Duration::from_secs(2), "exit {status:?} after {took:?}: {}", logs(&rig.tmp.0));
+    let files = rig.session_files();
+    assert_eq!(files.len(), 1, "one game");
+    let f = session::read(&files[0]).unwrap();
+    let lost = lost_records(&f, true);
+    assert_eq!(f.bad_lines, 0);
+    assert_eq!(lost, 0, "{:?}", f.records);
+    let reason = match f.records.last() {
+        Some(Record::End { reason, .. }) => reason.clone(),
+        r => panic!("last record {r:?}"),
+    };
+    assert!(reason == "completed" || reason == "robot_lost", "ended {reason}");
+    if reason == "completed" {
+        assert_eq!(question_indices(&f), (0..8).collect::<Vec<_>>());
+    }
+    assert!(during_game * 4 >= len.shim_kills * 3, "only {during_game} of {} kills landed during the game", len.shim_kills);
+    let s = read_json(&rig.summary());
+    assert_eq!(u(&s, "robot_lost"), len.shim_kills as u64, "{s}");
+    let p = panics(&rig.tmp.0);
+    assert_eq!(p, 0, "{}", logs(&rig.tmp.0));
+    let (p99, jmax) = jitter(&s);
+    let worst = notice.iter().copied().fold(0.0, f64::max);
+    Row {
+        name: "shim SIGKILL+restart",
+        secs: t.elapsed().as_secs_f64(),
+        fig: Fig { inputs: 0, faults: len.shim_kills as u64, sessions: 1, records_lost: lost, panics: p, peak_rss_kb: hwm, jitter_p99_ms: p99, jitter_max_ms: jmax, missed_ticks: u(&s, "missed_ticks") },
+        note: format!("{during_game} kills in the game, noticed within {worst:.2} s (worst), game {reason}"),
+    }
+}
+
+#[test]
+fn shim_killed_and_restarted_during_one_game() {
+    short(shim_restarts);
+}
+
+// ---------------------------------------------------------------- 3. a call that never replies
+
+#[derive(Debug, Default)]
+struct FakeShim {
+    commands: u64,
+    unanswered: u64,
+    daemon_heartbeats: Vec<f64>,
+    goodbyes: u64,
+}
+
+/// A shim written from `src/wire.rs` alone: hello, heartbeats every 0.25 s,
+/// a reply to every command except those `never` picks, "yes" to the ready
+/// question and the first vocabulary word to every question.
+async fn fake_shim(events: String, commands: String, limit: Duration, never: fn(&DaemonMessage) -> bool) -> FakeShim {
+    use zeromq::{Socket, SocketRecv, SocketSend};
+    let mut push = zeromq::PushSocket::new();
+    push.connect(&events).await.unwrap();
+    let mut pull = zeromq::PullSocket::new();
+    pull.connect(&commands).await.unwrap();
+    let send = |m: ShimMessage| zeromq::ZmqMessage::from(wire::encode(&m));
+    push.send(send(ShimMessage::Hello { protocol: wire::PROTOCOL_VERSION, software: "fake shim".into(), capabilities: vec![] })).await.unwrap();
+    let t0 = Instant::now();
+    let mut out = FakeShim::default();
+    let mut vocabulary: Vec<String> = Vec::new();
+    let mut hb = tokio::time::interval(Duration::from_millis(250));
+    let mut seq = 0;
+    let mut last_heard = Instant::now();
+    while t0.elapsed() < limit {
+        tokio::select! {
+            _ = hb.tick() => {
+                seq += 1;
+                let _ = push.send(send(ShimMessage::Heartbeat { seq, ts: wall() })).await;
+                if last_heard.elapsed() > Duration::from_secs(3) && out.goodbyes > 0 {
+                    break;
+                }
+            }
+            m = pull.recv() => {
+                let Ok(m) = m else { continue };
+                let Some(bytes) = m.get(0) else { continue };
+                let Ok(cmd) = wire::decode_daemon(bytes) else { continue };
+                last_heard = Instant::now();
+                match &cmd {
+                    DaemonMessage::Heartbeat { .. } => out.daemon_heartbeats.push(t0.elapsed().as_secs_f64()),
+                    DaemonMessage::Hello { .. } => {}
+                    DaemonMessage::SetVocabulary { words, .. } => vocabulary = words.clone(),
+                    _ => {}
+                }
+                let Some(id) = cmd.id() else { continue };
+                out.commands += 1;
+                if never(&cmd) {
+                    out.unanswered += 1;
+                    continue;
+                }
+                let _ = push.send(send(ShimMessage::Reply { id, ok: true, error: None, elapsed_ms: 1.0 })).await;
+                if let DaemonMessage::Say { meta: Some(meta), .. } = &cmd {
+                    let word = match meta.stage.as_str() {
+                        "ready" => Some("yes".to_string()),
+                        "question" => vocabulary.first().cloned(),
+                        "goodbye" => { out.goodbyes += 1; None }
+                        _ => None,
+                    };
+                    if let Some(w) = word {
+                        tokio::time::sleep(Duration::from_millis(20)).await;
+                        let v = rmpv::Value::Array(vec![w.into(), 0.9.into()]);
+                        let _ = push.send(send(ShimMessage::Event { key: "WordRecognized".into(), value: v, ts: wall() })).await;
+                    }
+                }
+            }
+        }
+    }
+    out
+}
+
+fn never_replied(cmd: &DaemonMessage) -> bool {
+    match cmd {
+        DaemonMessage::Animate { .. } => true,
+        DaemonMessage::Say { meta: Some(m), .. } => m.stage == "feedback",
+        _ => false,
+    }
+}
+
+fn hung_calls(_len: &Len) -> Row {
+    let t = Instant::now();
+    let cfg = config("stats_interval_s = 1", "heartbeat_s = 0.25\nshim_timeout_s = 1.5", QUICK_SESSIONS, "command_timeout_s = 2");
+    // command_timeout_s 2 at time scale 4: 0.5 s real.
+    let mut rig = daemon_with("hang", &cfg, &["--time-scale", "4", "--sessions", "1", "--seed", "3", "--language", "en"]);
+    let pid = rig.daemon.id();
+    let (ev, cmd) = (rig.events(), rig.commands());
+    let shim = std::thread::spawn(move || {
+        let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+        rt.block_on(fake_shim(ev, cmd, Duration::from_secs(60), never_replied))
+    });
+    let mut hwm = 0;
+    while !shim.is_finished() && rig.daemon.try_wait().ok().flatten().is_none() {
+        hwm = hwm.max(proc_status_kb(pid, "VmHWM").unwrap_or(0));
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let status = wait_exit(&mut rig.daemon, Duration::from_secs(60));
+    let fake = shim.join().unwrap();
+    assert!(status.is_some_and(|s| s.success()), "{status:?}: {}", logs(&rig.tmp.0));
+    let s = read_json(&rig.summary());
+    eprintln!("hung calls: {} commands, {} unanswered, {} daemon heartbeats\n{}", fake.commands, fake.unanswered, fake.daemon_heartbeats.len(), brief(&s));
+    let f = session::read(&rig.session_files()[0]).unwrap();
+    assert!(f.complete, "{:?}", f.records);
+    assert!(matches!(f.records.last(), Some(Record::End { reason, .. }) if reason == "completed"));
+    assert_eq!(question_indices(&f), (0..8).collect::<Vec<_>>());
+    // Every feedback utterance timed out, and the game moved on.
+    assert!(u(&s, "command_timeouts") >= 8, "{s}");
+    assert!(fake.unanswered >= 8);
+    assert_eq!(u(&s, "robot_lost"), 0, "the heartbeats kept the link up: {s}");
+    // The loop went on: heartbeats at their period the whole time, no missed tick.
+    let gaps: Vec<f64> = fake.daemon_heartbeats.windows(2).map(|w| w[1] - w[0]).collect();
+    let worst = gaps.iter().copied().fold(0.0, f64::max);
+    assert!(gaps.len() >= 10 && worst < 0.6, "daemon heartbeat gaps: worst {worst:.3} s of {}", gaps.len());
+    let missed = u(&s, "missed_ticks");
+    assert!(missed <= 1, "{s}");
+    let (p99, jmax) = jitter(&s);
+    let p = panics(&rig.tmp.0);
+    assert_eq!(p, 0);
+    Row {
+        name: "robot call never replies",
+        secs: t.elapsed().as_secs_f64(),
+        fig: Fig { inputs: fake.commands, faults: fake.unanswered, sessions: 1, records_lost: lost_records(&f, true), panics: p, peak_rss_kb: hwm, jitter_p99_ms: p99, jitter_max_ms: jmax, missed_ticks: missed },
+        note: format!("{} commands unanswered, {} timeouts, heartbeat gap <= {worst:.2} s", fake.unanswered, u(&s, "command_timeouts")),
+    }
+}
+
+#[test]
+fn a_robot_call_that_never_replies_times_out_and_the_game_moves_on() {
+    short(hung_calls);
+}
+
+// ---------------------------------------------------------------- 4. read-only or full state directory
+
+/// Games the daemon saw through ("session ended" lines), and lines of the
+/// sim's transcript (the commands the robot got).
+fn games(tmp: &Tmp) -> (usize, usize) {
+    let log = std::fs::read_to_string(tmp.path("daemon.log")).unwrap_or_default();
+    let out = std::fs::read_to_string(tmp.path("sim.out")).unwrap_or_default();
+    (log.matches("session ended").count(), out.lines().count())
+}
+
+fn completed(dir: &Path) -> usize {
+    session_files(dir).iter().filter(|p| session::read(p).is_ok_and(|f| f.complete)).count()
+}
+
+fn state_faults(_len: &Len) -> Row {
+    let t = Instant::now();
+    let mut faults = 0u64;
+    let mut sessions = 0u64;
+    let mut hwm = 0;
+    let mut notes = Vec::new();
+    // tmpfs mounts need root (and a container that allows them).
+    let root = is_root() && {
+        let probe = Tmp::new("mount-probe");
+        let m = Mount::tmpfs(&probe.path("m"), "64k");
+        let ok = m.is_some();
+        drop(m);
+        ok
+    };
+    let cfg = config("", "", QUICK_SESSIONS, "");
+
+    // a) Read-only from the start (root: a read-only tmpfs; a session file already there).
+    if root {
+        let tmp = Tmp::new("rostart");
+        install_qtables(&tmp);
+        let m = Mount::tmpfs(&tmp.path("state"), "1m").expect("mount tmpfs");
+        std::fs::create_dir_all(tmp.path("state/sessions")).unwrap();
+        let old = tmp.path("state/sessions/20200101T000000Z-001.jsonl");
+        std::fs::write(&old, "{\"type\":\"start\"}\n").unwrap();
+        let before = sha(&old);
+        m.remount("ro");
+        let mut d = spawn_daemon(&tmp, &cfg, &["--time-scale", "100", "--seed", "1"], "daemon.log");
+        let mut sim = spawn_sim(&tmp, "sim", "healthy", 100.0, 1, Some(1), true);
+        let st = wait_exit(&mut sim, Duration::from_secs(60));
+        hwm = hwm.max(proc_status_kb(d.id(), "VmHWM").unwrap_or(0));
+        wait_for(Duration::from_secs(5), || std::fs::read_to_string(tmp.path("daemon.log")).unwrap_or_default().contains("session ended"));
+        let (dst, _) = term(&mut d);
+        let log = std::fs::read_to_string(tmp.path("daemon.log")).unwrap_or_default();
+        assert!(st.is_some_and(|s| s.success()), "the sim did not see its game through on a read-only state directory: {}", logs(&tmp.0));
+        assert!(log.contains("ERROR") && log.contains("Read-only file system"), "no error logged: {log}");
+        assert!(dst.is_some_and(|s| s.success()), "{}", logs(&tmp.0));
+        assert!(log.contains("session ended"), "{log}");
+        assert_eq!(sha(&old), before, "a file already written was changed");
+        faults += 1;
+        sessions += 1;
+        notes.push("ro at start");
+        drop(m);
+    }
+
+    // b) Read-only mid-run, then writable again.
+    {
+        let tmp = Tmp::new("romid");
+        install_qtables(&tmp);
+        let m = if root { Some(Mount::tmpfs(&tmp.path("state"), "1m").expect("mount tmpfs")) } else { None };
+        let mut d = spawn_daemon(&tmp, &cfg, &["--time-scale", "100", "--seed", "2"], "daemon.log");
+        let dir = tmp.path("state/sessions");
+        let mut sim = spawn_sim(&tmp, "sim", "healthy", 100.0, 2, None, true);
+        assert!(wait_for(Duration::from_secs(30), || completed(&dir) >= 1), "{}", logs(&tmp.0));
+        let written = session_files(&dir);
+        let before: Vec<Vec<u8>> = written.iter().map(|p| sha(p)).collect();
+        match &m {
+            Some(m) => m.remount("ro"),
+            None => {
+                use std::os::unix::fs::PermissionsExt;
+                std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o500)).unwrap();
+            }
+        }
+        let (g0, c0) = games(&tmp);
+        // Two whole games while read-only: the robot plays them.
+        assert!(wait_for(Duration::from_secs(30), || games(&tmp).0 >= g0 + 2), "no game while read-only: {}", logs(&tmp.0));
+        assert!(games(&tmp).1 > c0 + 20, "the robot got no commands while read-only");
+        let log = std::fs::read_to_string(tmp.path("daemon.log")).unwrap_or_default();
+        assert!(log.contains("cannot create session file") || log.contains("cannot write session record"), "no error logged: {log}");
+        match &m {
+            Some(m) => m.remount("rw"),
+            None => {
+                use std::os::unix::fs::PermissionsExt;
+                std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o700)).unwrap();
+            }
+        }
+        let done = completed(&dir);
+        assert!(wait_for(Duration::from_secs(30), || completed(&dir) >= done + 1), "no record after the directory came back: {}", logs(&tmp.0));
+        hwm = hwm.max(proc_status_kb(d.id(), "VmHWM").unwrap_or(0));
+        let (dst, _) = term(&mut d);
+        kill(&mut sim);
+        assert!(dst.is_some_and(|s| s.success()), "{}", logs(&tmp.0));
+        for (p, b) in written.iter().zip(&before) {
+            assert_eq!(&sha(p), b, "{} changed", p.display());
+        }
+        for p in session_files(&dir) {
+            read_back(&p);
+        }
+        sessions += u(&read_json(&tmp.path("summary.json")), "sessions");
+        faults += 1;
+        notes.push(if root { "ro mid-run (remount)" } else { "ro mid-run (chmod)" });
+    }
+
+    // c) Full mid-session (root: a small tmpfs filled up), then space again.
+    if root {
+        let tmp = Tmp::new("full");
+        install_qtables(&tmp);
+        let m = Mount::tmpfs(&tmp.path("state"), "256k").expect("mount tmpfs");
+        let mut d = spawn_daemon(&tmp, &cfg, &["--time-scale", "50", "--seed", "3"], "daemon.log");
+        let dir = tmp.path("state/sessions");
+        let mut sim = spawn_sim(&tmp, "sim", "healthy", 50.0, 3, None, true);
+        assert!(wait_for(Duration::from_secs(60), || completed(&dir) >= 1), "{}", logs(&tmp.0));
+        let first = session_files(&dir);
+        let before: Vec<Vec<u8>> = first.iter().map(|p| sha(p)).collect();
+        // Fill the disk once the next session has written a question.
+        assert!(wait_for(Duration::from_secs(30), || session_files(&dir).iter().filter_map(|p| session::read(p).ok()).any(|f| !f.complete && !question_indices(&f).is_empty())), "{}", logs(&tmp.0));
+        let filler = tmp.path("state/filler");
+        fill(&filler);
+        let errors = |tmp: &Tmp| std::fs::read_to_string(tmp.path("daemon.log")).unwrap_or_default().matches("cannot write session record").count();
+        assert!(wait_for(Duration::from_secs(30), || errors(&tmp) >= 2), "no write error on a full disk: {}", logs(&tmp.0));
+        let (g0, c0) = games(&tmp);
+        assert!(wait_for(Duration::from_secs(30), || games(&tmp).0 > g0), "the game stopped on a full disk: {}", logs(&tmp.0));
+        assert!(games(&tmp).1 > c0, "the robot got no commands on a full disk");
+        std::fs::remove_file(&filler).unwrap();
+        let done = completed(&dir);
+        assert!(wait_for(Duration::from_secs(30), || completed(&dir) > done), "no record after space came back: {}", logs(&tmp.0));
+        hwm = hwm.max(proc_status_kb(d.id(), "VmHWM").unwrap_or(0));
+        let (dst, _) = term(&mut d);
+        kill(&mut sim);
+        assert!(dst.is_some_and(|s| s.success()), "{}", logs(&tmp.0));
+        for (p, b) in first.iter().zip(&before) {
+            assert_eq!(&sha(p), b, "{} changed", p.display());
+        }
+        // Files written across the full disk hold whole records only.
+        for p in session_files(&dir) {
+            let text = std::fs::read_to_string(&p).unwrap();
+            for l in text.lines() {
+                assert!(serde_json::from_str::<Record>(l).is_ok(), "{}: damaged line {l:?}", p.display());
+            }
+        }
+        sessions += u(&read_json(&tmp.path("summary.json")), "sessions");
+        faults += 1;
+        notes.push("full mid-session");
+        drop(m);
+    } else {
+        notes.push("full: skipped (needs root and tmpfs mounts)");
+    }
+    Row {
+        name: "state dir ro / full",
+        secs: t.elapsed().as_secs_f64(),
+        fig: Fig { inputs: 0, faults, sessions, records_lost: 0, panics: 0, peak_rss_kb: hwm, ..Fig::default() },
+        note: notes.join(", ") + "; old files byte-identical",
+    }
+}
+
+#[test]
+fn a_read_only_or_full_state_directory_is_logged_and_the_sessions_go_on() {
+    short(state_faults);
+}
+
+// ---------------------------------------------------------------- 5. Q-table replacements
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Write {
+    InPlace,
+    Rename,
+    /// In place, keeping the old modification time (as `cp -p`, `rsync -t` may).
+    KeepMtime,
+}
+
+fn qtable_swaps(len: &Len) -> Row {
+    let t = Instant::now();
+    let poll = 0.05;
+    let cfg = config(&format!("rate_hz = 20\nqtable_poll_s = {poll}\nstats_interval_s = 1"), "", QUICK_SESSIONS, "");
+    let mut rig = daemon_with("qswaps", &cfg, &["--time-scale", "50", "--seed", "9", "--profile", "healthy"]);
+    let pid = rig.daemon.id();
+    let mut sim = spawn_sim(&rig.tmp, "sim", "healthy", 50.0, 9, None, false);
+    let target = rig.qtables().join("healthy.qtable");
+    let beside = rig.qtables().join(".healthy.qtable.new");
+    let original = QTable::load(&target).unwrap();
+    let mut valid: std::collections::BTreeMap<String, Action> = std::collections::BTreeMap::new();
+    let mut rng = Rng::seeded(6);
+    assert!(wait_for(Duration::from_secs(15), || rig.log().contains("session record")), "{}", logs(&rig.tmp.0));
+    // (crc if valid, seconds in place, how written)
+    let mut history: Vec<(Option<String>, f64, Write, &'static str)> = Vec::new();
+    let mut last_write = Instant::now();
+    let mut kinds: std::collections::BTreeMap<&'static str, u64> = Default::default();
+    for i in 0..len.qtable_swaps {
+        let base = always(Action::from_index(rng.below(3) as usize).unwrap(), 1000 + i as u64);
+        let good = base.to_bytes();
+        let (bytes, crc, kind): (Vec<u8>, Option<String>, &'static str) = match rng.below(10) {
+            0..=2 => {
+                let crc = format!("{:08x}", base.checksum());
+                let a = base.greedy(State::from_index(0).unwrap());
+                valid.insert(crc.clone(), a);
+                (good, Some(crc), "valid")
+            }
+            3 => {
+                let n = rng.below(good.len() as u32) as usize;
+                (good[..n].to_vec(), None, "truncated")
+            }
+            4 | 5 => {
+                let mut b = good.clone();
+                let bit = rng.below(b.len() as u32 * 8) as usize;
+                b[bit / 8] ^= 1 << (bit % 8);
+                (b, None, "bit flip")
+            }
+            6 => {
+                let mut b = good.clone();
+                b[rng.below(4) as usize] ^= 0x20;
+                (b, None, "wrong magic")
+            }
+            7 => {
+                let mut schema = Schema::current();
+                match rng.below(3) {
+                    0 => schema.dimensions[0].labels.push("down".into()),
+                    1 => schema.actions.reverse(),
+                    _ => schema.dimensions.swap(0, 1),
+                }
+                (frame(1, &Payload { schema, provenance: base.provenance.clone(), values: base.values().to_vec() }), None, "schema mismatch")
+            }
+            8 => {
+                let mut values = base.values().to_vec();
+                let k = rng.below(values.len() as u32) as usize;
+                values[k] = if rng.chance(0.5) { f32::NAN } else { f32::INFINITY };
+                (frame(1, &Payload { schema: Schema::current(), provenance: base.provenance.clone(), values }), None, "non-finite")
+            }
+            _ => match rng.below(3) {
+                0 => (frame(2, &Payload { schema: Schema::current(), provenance: base.provenance.clone(), values: base.values().to_vec() }), None, "version 2"),
+                1 => {
+                    let mut b = good.clone();
+                    b.extend_from_slice(b"junk");
+                    (b, None, "trailing bytes")
+                }
+                _ => (Vec::new(), None, "empty"),
+            },
+        };
+        *kinds.entry(kind).or_default() += 1;
+        let how = match rng.below(3) {
+            0 => Write::InPlace,
+            1 => Write::Rename,
+            _ => Write::KeepMtime,
+        };
+        if let Some(h) = history.last_mut() {
+            h.1 = last_write.elapsed().as_secs_f64();
+        }
+        let old_mtime = std::fs::metadata(&target).and_then(|m| m.modified()).ok();
+        match how {
+            Write::InPlace | Write::KeepMtime => {
+                std::fs::write(&target, &bytes).unwrap();
+                if how == Write::KeepMtime {
+                    if let Some(m) = old_mtime {
+                        let f = std::fs::OpenOptions::new().write(true).open(&target).unwrap();
+                        f.set_modified(m).unwrap();
+                    }
+                }
+            }
+            Write::Rename => {
+                std::fs::write(&beside, &bytes).unwrap();
+                std::fs::rename(&beside, &target).unwrap();
+            }
+        }
+        last_write = Instant::now();
+        history.push((crc, f64::INFINITY, how, kind));
+        // Random moments: mostly shorter than a poll, sometimes several.
+        let wait = match rng.below(4) {
+            0 => 0.0,
+            1 => rng.f64() * poll,
+            2 => rng.f64() * 3.0 * poll,
+            _ => 2.0 * poll + rng.f64() * 4.0 * poll,
+        };
+        std::thread::sleep(Duration::from_secs_f64(wait));
+    }
+    // The last one stays.
+    std::thread::sleep(Duration::from_secs_f64(10.0 * poll));
+    if let Some(h) = history.last_mut() {
+        h.1 = last_write.elapsed().as_secs_f64();
+    }
+    // Let a session finish after the last swap.
+    let n = completed(&rig.sessions_dir());
+    assert!(wait_for(Duration::from_secs(30), || completed(&rig.sessions_dir()) > n), "{}", logs(&rig.tmp.0));
+    let hwm = proc_status_kb(pid, "VmHWM").unwrap_or(0);
+    let (status, _) = term(&mut rig.daemon);
+    kill(&mut sim);
+    assert!(status.is_some_and(|s| s.success()), "{}", logs(&rig.tmp.0));
+    let log = rig.log();
+    let s = read_json(&rig.summary());
+    let orig = format!("{:08x}", original.checksum());
+    // No invalid table was ever used.
+    let loaded: Vec<String> = log.lines().filter(|l| l.contains("loaded new Q-table")).filter_map(|l| l.split("(crc32 ").nth(1)).map(|r| r[..8].to_string()).collect();
+    for c in &loaded {
+        assert!(valid.contains_key(c), "loaded {c}, not one of the valid tables");
+    }
+    let mut questions = 0;
+    let mut lost = 0;
+    for p in rig.session_files() {
+        let f = session::read(&p).unwrap();
+        lost += lost_records(&f, false);
+        for r in &f.records {
+            if let Record::Question { qtable_crc32, action, state, .. } = r {
+                questions += 1;
+                if *qtable_crc32 == orig {
+                    let st = State::from_index(state.index).unwrap();
+                    assert_eq!(action, original.greedy(st).label());
+                } else {
+                    let a = valid.get(qtable_crc32).unwrap_or_else(|| panic!("{}: a decision used table {qtable_crc32}, not a valid one", p.display()));
+                    assert_eq!(action, a.label(), "decision with {qtable_crc32}");
+                }
+            }
+        }
+    }
+    // Every valid one that stayed two poll intervals was loaded.
+    let mut missed_valid = Vec::new();
+    let mut stayed = 0;
+    for (crc, secs, how, _) in &history {
+        if let Some(c) = crc {
+            if *secs >= 2.0 * poll + 0.02 {
+                stayed += 1;
+                if !loaded.contains(c) {
+                    missed_valid.push((c.clone(), *secs, *how));
+                }
+            }
+        }
+    }
+    assert!(missed_valid.is_empty(), "valid tables in place >= 2 polls but never loaded: {missed_valid:?}");
+    assert!(stayed >= (len.qtable_swaps / 20) as usize, "only {stayed} valid tables stayed");
+    let missed = u(&s, "missed_ticks");
+    assert!(missed <= 1, "{missed} ticks missed: {s}");
+    assert!(questions >= 8);
+    let p = panics(&rig.tmp.0);
+    assert_eq!(p, 0);
+    let (p99, jmax) = jitter(&s);
+    eprintln!("qtable swaps: {kinds:?}, {} loaded, {} refused, {stayed} valid stayed", u(&s, "qtables_loaded"), u(&s, "qtables_refused"));
+    Row {
+        name: "Q-table replaced",
+        secs: t.elapsed().as_secs_f64(),
+        fig: Fig { inputs: len.qtable_swaps as u64, faults: len.qtable_swaps as u64 - valid.len() as u64, sessions: u(&s, "sessions"), records_lost: lost, panics: p, peak_rss_kb: hwm, jitter_p99_ms: p99, jitter_max_ms: jmax, missed_ticks: missed },
+        note: format!("{} valid ({stayed} stayed, all loaded), {} refused, {questions} decisions all on valid tables", valid.len(), u(&s, "qtables_refused")),
+    }
+}
+
+#[test]
+fn q_table_replaced_by_broken_and_valid_copies() {
+    short(qtable_swaps);
+}
+
+// ---------------------------------------------------------------- 6. kill -9 and SIGTERM
+
+fn daemon_kills(len: &Len) -> Row {
+    let t = Instant::now();
+    let tmp = Tmp::new("kill9");
+    install_qtables(&tmp);
+    let cfg = config("", "", QUICK_SESSIONS, "");
+    let mut rng = Rng::seeded(99);
+    let dir = tmp.path("state/sessions");
+    let mut hwm = 0;
+    let mut torn = 0;
+    let mut sessions = 0;
+    for i in 0..len.daemon_kills {
+        let mut d = spawn_daemon(&tmp, &cfg, &["--time-scale", "50", "--seed", &i.to_string()], &format!("d{i}.log"));
+        let mut sim = spawn_sim(&tmp, &format!("s{i}"), "healthy", 50.0, i as u64, None, false);
+        std::thread::sleep(Duration::from_secs_f64(0.3 + 4.0 * rng.f64()));
+        hwm = hwm.max(proc_status_kb(d.id(), "VmHWM").unwrap_or(0));
+        kill(&mut d);
+        kill(&mut sim);
+    }
+    let mut exit_times = Vec::new();
+    for i in 0..len.daemon_terms {
+        let before: std::collections::BTreeSet<PathBuf> = session_files(&dir).into_iter().collect();
+        let mut d = spawn_daemon(&tmp, &cfg, &["--time-scale", "50", "--seed", &(100 + i).to_string()], &format!("t{i}.log"));
+        let mut sim = spawn_sim(&tmp, &format!("st{i}"), "healthy", 50.0, 100 + i as u64, None, false);
+        assert!(wait_for(Duration::from_secs(15), || session_files(&dir).len() > before.len()), "{}", logs(&tmp.0));
+        std::thread::sleep(Duration::from_secs_f64(0.2 + 3.0 * rng.f64()));
+        hwm = hwm.max(proc_status_kb(d.id(), "VmHWM").unwrap_or(0));
+        let (status, took) = term(&mut d);
+        kill(&mut sim);
+        assert!(status.is_some_and(|s| s.success()), "SIGTERM {i}: exit {status:?}: {}", logs(&tmp.0));
+        assert!(took < Duration::from_secs(2), "SIGTERM {i}: took {took:?}");
+        exit_times.push(took.as_secs_f64());
+        for p in session_files(&dir).into_iter().filter(|p| !before.contains(p)) {
+            let (f, t) = read_back(&p);
+            assert!(!t && f.complete, "{}: not complete after SIGTERM", p.display());
+            assert_eq!(lost_records(&f, true), 0, "{}", p.display());
+            sessions += 1;
+        }
+    }
+    // Every session file reads back up to its last full record.
+    let mut lost = 0;
+    let files = session_files(&dir);
+    for p in &files {
+        let (f, t) = read_back(p);
+        torn += t as u64;
+        lost += lost_records(&f, false) - t as u64;
+    }
+    // Every session the daemons started has its own file.
+    let all = logs_text(&tmp.0);
+    let started = all.matches("session record ").count();
+    assert_eq!(started, files.len(), "session starts vs files");
+    assert!(!all.contains("cannot create session file"), "a session went unrecorded: {}", all.lines().filter(|l| l.contains("cannot create")).collect::<Vec<_>>().join("\n"));
+    let p = panics(&tmp.0);
+    assert_eq!(p, 0);
+    assert_eq!(lost, 0);
+    let worst = exit_times.iter().copied().fold(0.0, f64::max);
+    Row {
+        name: "daemon SIGKILL/SIGTERM",
+        secs: t.elapsed().as_secs_f64(),
+        fig: Fig { inputs: 0, faults: (len.daemon_kills + len.daemon_terms) as u64, sessions: files.len() as u64, records_lost: lost, panics: p, peak_rss_kb: hwm, ..Fig::default() },
+        note: format!("{} kill -9, {} SIGTERM (exit <= {worst:.2} s); {} files, {torn} torn last line(s), {sessions} complete after SIGTERM", len.daemon_kills, len.daemon_terms, files.len()),
+    }
+}
+
+fn logs_text(dir: &Path) -> String {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir).into_iter().flatten().flatten().map(|e| e.path()).filter(|p| p.extension().is_some_and(|x| x == "log")).collect();
+    v.sort();
+    v.iter().map(|p| std::fs::read_to_string(p).unwrap_or_default()).collect::<Vec<_>>().join("\n")
+}
+
+#[test]
+fn kill_9_at_random_moments_leaves_readable_files_and_sigterm_complete_ones() {
+    short(daemon_kills);
+}
+
+// ---------------------------------------------------------------- 7. soak
+
+fn soak(len: &Len) -> Row {
+    let t = Instant::now();
+    let n = len.soak_sessions;
+    let cfg = config("rate_hz = 100\nstats_interval_s = 1", "", QUICK_SESSIONS, "");
+    let mut rig = daemon_with("soak", &cfg, &["--time-scale", "1000", "--sessions", &n.to_string(), "--seed", "1"]);
+    let pid = rig.daemon.id();
+    let mut sim = spawn_sim(&rig.tmp, "sim", "healthy", 1000.0, 1, None, false);
+    let dir = rig.sessions_dir();
+    let count = || std::fs::read_dir(&dir).map(|rd| rd.count()).unwrap_or(0) as u64;
+    assert!(wait_for(Duration::from_secs(60), || count() > 10), "{}", logs(&rig.tmp.0));
+    let (rss10, fd10) = (proc_status_kb(pid, "VmRSS").unwrap_or(0), fd_count(pid).unwrap_or(0));
+    let mut rss_max = rss10;
+    let limit = Duration::from_secs_f64(60.0 + n as f64 * 1.0);
+    let t0 = Instant::now();
+    while count() < n && t0.elapsed() < limit {
+        rss_max = rss_max.max(proc_status_kb(pid, "VmRSS").unwrap_or(0));
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let (rss_end, fd_end) = (proc_status_kb(pid, "VmRSS").unwrap_or(0), fd_count(pid).unwrap_or(0));
+    let hwm = proc_status_kb(pid, "VmHWM").unwrap_or(0);
+    let status = wait_exit(&mut rig.daemon, Duration::from_secs(60));
+    kill(&mut sim);
+    assert!(status.is_some_and(|s| s.success()), "{status:?}: {}", logs(&rig.tmp.0));
+    let s = read_json(&rig.summary());
+    let log = rig.log();
+    eprintln!("soak: RSS {rss10} kB at session 10, {rss_end} kB at {n}, max {rss_max} kB, VmHWM {hwm} kB; fds {fd10} -> {fd_end}\n{}", brief(&s));
+    assert_eq!(u(&s, "sessions"), n);
+    // Memory and descriptors flat: 1 MB over 990 sessions, scaled for fewer.
+    let allowed = if len.full { 1024 } else { 512 };
+    assert!(rss_end <= rss10 + allowed, "RSS grew {} kB between session 10 and {n}", rss_end as i64 - rss10 as i64);
+    assert!(fd_end <= fd10 + 1, "file descriptors {fd10} -> {fd_end}");
+    // Queues did not grow: nothing dropped anywhere.
+    assert_eq!(u(&s, "events_dropped"), 0, "{s}");
+    assert_eq!(u(&s, "record_errors"), 0, "{s}");
+    assert_eq!(u(&s, "records_dropped"), 0, "{s}");
+    let last = log.lines().rev().find(|l| l.contains("exit (")).unwrap_or("");
+    assert!(last.contains("dropped 0)"), "outbound commands dropped: {last}");
+    // Jitter unchanged: the per-second stats early and late.
+    let st = stats_lines(&log);
+    assert!(st.len() >= 8, "stats lines {st:?}");
+    let k = (st.len() / 4).clamp(3, 20);
+    let mut early: Vec<f64> = st[1..1 + k].iter().map(|x| x.1).collect();
+    let mut late: Vec<f64> = st[st.len() - 1 - k..st.len() - 1].iter().map(|x| x.1).collect();
+    let (e, l) = (median(&mut early), median(&mut late));
+    eprintln!("soak: jitter p99 early {e:.3} ms, late {l:.3} ms");
+    assert!(l <= 2.0 * e + 0.5, "jitter p99 grew from {e:.3} ms to {l:.3} ms");
+    let files = rig.session_files();
+    assert_eq!(files.len() as u64, n);
+    let mut lost = 0;
+    for p in &files {
+        let f = session::read(p).unwrap();
+        assert!(f.complete, "{}", p.display());
+        assert_eq!(question_indices(&f).len(), 8, "{}", p.display());
+        lost += lost_records(&f, true);
+    }
+    assert_eq!(lost, 0);
+    let p = panics(&rig.tmp.0);
+    assert_eq!(p, 0);
+    let (p99, jmax) = jitter(&s);
+    Row {
+        name: "soak",
+        secs: t.elapsed().as_secs_f64(),
+        fig: Fig { inputs: 0, faults: 0, sessions: n, records_lost: lost, panics: p, peak_rss_kb: hwm, jitter_p99_ms: p99, jitter_max_ms: jmax, missed_ticks: u(&s, "missed_ticks") },
+        note: format!("RSS {:+} kB (s10 -> s{n}), fds {fd10} -> {fd_end}, p99 early {e:.2} late {l:.2} ms", rss_end as i64 - rss10 as i64),
+    }
+}
+
+#[test]
+fn soak_many_sessions_in_one_daemon_run() {
+    short(soak);
+}
+
+// ---------------------------------------------------------------- 8. security
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+fn run_out(args: &[&str]) -> (Option<i32>, String) {
+    let o = Command::new(bin()).args(args).output().unwrap();
+    (o.status.code(), String::from_utf8_lossy(&o.stderr).into_owned())
+}
+
+/// Default sockets: ipc in a 0700 runtime directory, the sockets 0600.
+fn security_sockets() -> u64 {
+    let tmp = Tmp::new("sec-ipc");
+    // A runtime directory that exists with loose permissions is tightened.
+    std::fs::create_dir_all(tmp.path("xdg/sar-adapt")).unwrap();
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(tmp.path("xdg/sar-adapt"), std::fs::Permissions::from_mode(0o755)).unwrap();
+    }
+    let mut d = Command::new(bin())
+        .args(["run", "--state-dir", tmp.path("state").to_str().unwrap()])
+        .env("XDG_RUNTIME_DIR", tmp.path("xdg"))
+        .env_remove("RUNTIME_DIRECTORY")
+        .stderr(std::fs::File::create(tmp.path("d.log")).unwrap())
+        .spawn()
+        .unwrap();
+    let sock = tmp.path("xdg/sar-adapt/events.sock");
+    assert!(wait_for(Duration::from_secs(10), || sock.exists() && tmp.path("xdg/sar-adapt/commands.sock").exists()));
+    std::thread::sleep(Duration::from_millis(100));
+    let run = tmp.path("xdg/sar-adapt");
+    assert_eq!(mode(&run), 0o700, "runtime directory");
+    for s in ["events.sock", "commands.sock"] {
+        let m = mode(&run.join(s));
+        assert_eq!(m & 0o077, 0, "{s} mode {m:o}");
+    }
+    assert_eq!(mode(&tmp.path("state")), 0o700, "state directory");
+    let (st, _) = term(&mut d);
+    let log = std::fs::read_to_string(tmp.path("d.log")).unwrap();
+    assert!(st.is_some_and(|s| s.success()), "{log}");
+    let listening = log.lines().find(|l| l.contains("listening:")).unwrap_or("");
+    assert_eq!(listening.matches("ipc://").count(), 2, "{listening}");
+    assert!(!log.contains("remote"), "{log}");
+    // The sockets are removed at exit.
+    assert!(!sock.exists());
+    4
+}
+
+/// Non-loopback tcp: refused with one line and exit 2, unless allow_remote,
+/// and then a warning at start.
+fn security_tcp() -> u64 {
+    let tmp = Tmp::new("sec-tcp");
+    let mut tried = 0;
+    for (file, flag) in [
+        (format!("[endpoints]\nevents = \"tcp://0.0.0.0:{}\"\n", free_port()), None),
+        ("[endpoints]\ncommands = \"tcp://[::]:5999\"\n".to_string(), None),
+        (String::new(), Some("tcp://192.0.2.7:5555")),
+    ] {
+        let cfg = tmp.path("c.toml");
+        std::fs::write(&cfg, &file).unwrap();
+        let (state, run) = (tmp.path("state"), tmp.path("run"));
+        let mut args = vec!["run", "--config", cfg.to_str().unwrap(), "--state-dir", state.to_str().unwrap(), "--runtime-dir", run.to_str().unwrap()];
+        if let Some(f) = flag {
+            args.extend(["--events", f]);
+        }
+        let (code, err) = run_out(&args);
+        assert_eq!(code, Some(2), "{file:?} {flag:?}: {err}");
+        assert_eq!(err.trim_end().lines().count(), 1, "one line: {err}");
+        assert!(err.contains("allow_remote"), "{err}");
+        tried += 1;
+    }
+    // Loopback tcp needs no permission and logs no warning.
+    let (pe, pc) = (free_port(), free_port());
+    for (allow, host) in [(false, "127.0.0.1"), (true, "0.0.0.0")] {
+        let cfg = tmp.path("c.toml");
+        std::fs::write(&cfg, format!("[endpoints]\nallow_remote = {allow}\nevents = \"tcp://{host}:{pe}\"\ncommands = \"tcp://{host}:{pc}\"\n")).unwrap();
+        let log = tmp.path(&format!("{allow}.log"));
+        let mut d = Command::new(bin())
+            .args(["run", "--config", cfg.to_str().unwrap(), "--state-dir", tmp.path("state").to_str().unwrap(), "--runtime-dir", tmp.path("run").to_str().unwrap()])
+            .stderr(std::fs::File::create(&log).unwrap())
+            .spawn()
+            .unwrap();
+        assert!(wait_for(Duration::from_secs(10), || std::fs::read_to_string(&log).unwrap_or_default().contains("listening:")), "{}", std::fs::read_to_string(&log).unwrap_or_default());
+        let (st, _) = term(&mut d);
+        let text = std::fs::read_to_string(&log).unwrap();
+        assert!(st.is_some_and(|s| s.success()), "{text}");
+        let warnings = text.lines().filter(|l| l.contains("WARN") && l.contains("accepts remote peers")).count();
+        assert_eq!(warnings, if allow { 2 } else { 0 }, "{text}");
+        tried += 1;
+    }
+    tried
+}
+
+fn walk(v: &serde_json::Value, path: &str, bad: &mut Vec<String>) {
+    match v {
+        serde_json::Value::Array(a) => {
+            if a.len() > 16 {
+                bad.push(format!("{path}: array of {}", a.len()));
+            }
+            for (i, x) in a.iter().enumerate() {
+                walk(x, &format!("{path}[{i}]"), bad);
+            }
+        }
+        serde_json::Value::Object(m) => {
+            for (k, x) in m {
+                let lk = k.to_lowercase();
+                let words: Vec<&str> = lk.split(|c: char| !c.is_ascii_alphanumeric()).collect();
+                if ["raw", "audio", "name", "image", "wav", "stream", "frames"].iter().any(|w| lk.contains(w))
+                    || ["person", "people", "face", "faces", "yaw", "pitch", "direction", "angles"].iter().any(|w| words.contains(w))
+                {
+                    bad.push(format!("{path}.{k}: field"));
+                }
+                walk(x, &format!("{path}.{k}"), bad);
+            }
+        }
+        serde_json::Value::String(s) if s.len() > 256 => bad.push(format!("{path}: string of {} bytes", s.len())),
+        _ => {}
+    }
+}
+
+/// Session files 0600 in a 0700 directory, per-question summaries only.
+fn security_session_files() -> u64 {
+    let cfg = config("", "", QUICK_SESSIONS, "");
+    let mut rig = daemon_with("sec-files", &cfg, &["--time-scale", "200", "--sessions", "1", "--seed", "8"]);
+    let mut sim = spawn_sim(&rig.tmp, "sim", "mci", 200.0, 8, Some(1), false);
+    let st = wait_exit(&mut rig.daemon, Duration::from_secs(60));
+    kill(&mut sim);
+    assert!(st.is_some_and(|s| s.success()), "{}", logs(&rig.tmp.0));
+    assert_eq!(mode(&rig.tmp.path("state")), 0o700);
+    assert_eq!(mode(&rig.sessions_dir()), 0o700);
+    let files = rig.session_files();
+    assert_eq!(files.len(), 1);
+    assert_eq!(mode(&files[0]), 0o600);
+    let text = std::fs::read_to_string(&files[0]).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    assert_eq!(lines.len(), 10, "start, 8 questions, end");
+    let mut bad = Vec::new();
+    for (i, l) in lines.iter().enumerate() {
+        let v: serde_json::Value = serde_json::from_str(l).unwrap();
+        walk(&v, &format!("line {}", i + 1), &mut bad);
+    }
+    assert!(bad.is_empty(), "session file holds more than per-question summaries: {bad:?}");
+    // Nothing of the simulated person's raw stream: its person id never appears.
+    assert!(!text.contains(&sar_adapt::sim::PERSON_ID.to_string()), "a person id in the record");
+    1
+}
+
+/// Every file the daemon (and the tools) read has a size limit, with a
+/// one-line error naming it.
+fn security_size_limits() -> u64 {
+    let tmp = Tmp::new("sec-size");
+    let huge = |name: &str, n: usize, head: &str| -> PathBuf {
+        let p = tmp.path(name);
+        let mut b = head.as_bytes().to_vec();
+        b.resize(n, b'#');
+        std::fs::write(&p, b).unwrap();
+        p
+    };
+    let dirs = ["--state-dir", tmp.path("state").to_str().unwrap().to_string().leak(), "--runtime-dir", tmp.path("run").to_str().unwrap().to_string().leak()];
+    let mut tried = 0;
+    // A 2 MB config file.
+    let cfg = huge("big.toml", 2 << 20, "[daemon]\n");
+    let mut a = vec!["run", "--config", cfg.to_str().unwrap()];
+    a.extend(dirs);
+    let (code, err) = run_out(&a);
+    assert_eq!(code, Some(2), "{err}");
+    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+    assert!(err.contains(&sar_adapt::assets::MAX_TOML_BYTES.to_string()) && err.contains("limit"), "{err}");
+    tried += 1;
+    // A 2 MB recipe file, and a recipe path 10,000 bytes long.
+    let recipe = huge("big-recipe.toml", 2 << 20, "id = \"x\"\n");
+    let long = format!("/tmp/{}", "r".repeat(10_000));
+    for (r, want) in [(recipe.to_str().unwrap().to_string(), "limit"), (long, "")] {
+        let mut a = vec!["run", "--recipe", r.as_str()];
+        a.extend(dirs);
+        let (code, err) = run_out(&a);
+        assert!(code.is_some_and(|c| c != 0 && c != 101), "recipe {}: exit {code:?}: {err}", &r[..40.min(r.len())]);
+        assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+        assert!(err.contains(want), "{err}");
+        assert!(!err.contains("panicked"));
+        tried += 1;
+    }
+    // A 2 MB Q-table: refused at start (the built-in one is used, loudly) and when copied in.
+    let q = tmp.path("q");
+    std::fs::create_dir_all(&q).unwrap();
+    let big = [sar_adapt::qtable::MAGIC.as_slice(), &vec![0u8; 2 << 20]].concat();
+    std::fs::write(q.join("healthy.qtable"), &big).unwrap();
+    let cfg = tmp.path("q.toml");
+    std::fs::write(&cfg, "[daemon]\nqtable_poll_s = 0.1\n").unwrap();
+    let log = tmp.path("q.log");
+    let mut d = Command::new(bin())
+        .args(["run", "--config", cfg.to_str().unwrap(), "--qtable-dir", q.to_str().unwrap()])
+        .args(dirs)
+        .stderr(std::fs::File::create(&log).unwrap())
+        .spawn()
+        .unwrap();
+    let read = || std::fs::read_to_string(&log).unwrap_or_default();
+    assert!(wait_for(Duration::from_secs(10), || read().contains("listening:")), "{}", read());
+    std::fs::write(q.join("mci.qtable"), &big).unwrap();
+    assert!(wait_for(Duration::from_secs(5), || read().contains("refused Q-table")), "{}", read());
+    let (st, _) = term(&mut d);
+    assert!(st.is_some_and(|s| s.success()));
+    let text = read();
+    let limit = sar_adapt::qtable::MAX_FILE_BYTES.to_string();
+    assert!(text.lines().any(|l| l.contains("healthy.qtable") && l.contains(&limit) && l.contains("built into this binary")), "{text}");
+    assert!(text.lines().any(|l| l.contains("refused Q-table") && l.contains("mci.qtable") && l.contains(&limit)), "{text}");
+    tried += 2;
+    // Tools: a user model for the sim, a session file for the report.
+    let um = huge("big-user.toml", 2 << 20, "name = \"x\"\n");
+    let (code, err) = run_out(&["sim", "--user-model", um.to_str().unwrap(), "--events", "ipc:///tmp/none-e", "--commands", "ipc:///tmp/none-c"]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("limit") && err.trim_end().lines().count() == 1, "{err}");
+    let sf = huge("big.jsonl", 5 << 20, "{}\n");
+    let (code, err) = run_out(&["report", sf.to_str().unwrap(), "--out", tmp.path("r.svg").to_str().unwrap()]);
+    assert!(code.is_some_and(|c| c != 0 && c != 101), "{err}");
+    assert!(err.contains("limit") && err.trim_end().lines().count() == 1, "{err}");
+    tried += 2;
+    tried
+}
+
+/// `unsafe` in the crate's source, outside comments and string literals.
+fn unsafe_uses(src: &str) -> Vec<usize> {
+    let b = src.as_bytes();
+    let mut out = Vec::new();
+    let (mut i, mut line) = (0, 1);
+    while i < b.len() {
+        match b[i] {
+            b'\n' => line += 1,
+            b'/' if b.get(i + 1) == Some(&b'/') => {
+                while i < b.len() && b[i] != b'\n' {
+                    i += 1;
+                }
+                continue;
+            }
+            b'/' if b.get(i + 1) == Some(&b'*') => {
+                let mut depth = 0;
+                while i < b.len() {
+                    if b[i] == b'/' && b.get(i + 1) == Some(&b'*') {
+                        depth += 1;
+                        i += 2;
+                        continue;
+                    }
+                    if b[i] == b'*' && b.get(i + 1) == Some(&b'/') {
+                        depth -= 1;
+                        i += 2;
+                        if depth == 0 {
+                            break;
+                        }
+                        continue;
+                    }
+                    if b[i] == b'\n' {
+                        line += 1;
+                    }
+                    i += 1;
+                }
+                continue;
+            }
+            b'r' if (b.get(i + 1) == Some(&b'"') || b.get(i + 1) == Some(&b'#')) && (i == 0 || !(b[i - 1].is_ascii_alphanumeric() || b[i - 1] == b'_')) => {
+                let mut j = i + 1;
+                let mut hashes = 0;
+                while b.get(j) == Some(&b'#') {
+                    hashes += 1;
+                    j += 1;
+                }
+                if b.get(j) == Some(&b'"') {
+                    let close: Vec<u8> = std::iter::once(b'"').chain(std::iter::repeat_n(b'#', hashes)).collect();
+                    j += 1;
+                    while j < b.len() && !b[j..].starts_with(&close) {
+                        if b[j] == b'\n' {
+                            line += 1;
+                        }
+                        j += 1;
+                    }
+                    i = j + close.len();
+                    continue;
+                }
+            }
+            b'"' => {
+                i += 1;
+                while i < b.len() && b[i] != b'"' {
+                    if b[i] == b'\\' {
+                        i += 1;
+                    }
+                    if b.get(i) == Some(&b'\n') {
+                        line += 1;
+                    }
+                    i += 1;
+                }
+            }
+            b'\'' => {
+                // A char literal ('x', '\n', '"'); lifetimes are left alone.
+                if b.get(i + 1) == Some(&b'\\') {
+                    if let Some(k) = b[i + 2..].iter().position(|c| *c == b'\'') {
+                        i += k + 3;
+                        continue;
+                    }
+                } else if b.get(i + 2) == Some(&b'\'') {
+                    i += 3;
+                    continue;
+                }
+            }
+            b'u' if b[i..].starts_with(b"unsafe") && (i == 0 || !(b[i - 1].is_ascii_alphanumeric() || b[i - 1] == b'_')) && !b.get(i + 6).is_some_and(|c| c.is_ascii_alphanumeric() || *c == b'_') => {
+                out.push(line);
+            }
+            _ => {}
+        }
+        i += 1;
+    }
+    out
+}
+
+fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
+    for e in std::fs::read_dir(dir).unwrap().flatten() {
+        let p = e.path();
+        if p.is_dir() {
+            rust_files(&p, out);
+        } else if p.extension().is_some_and(|x| x == "rs") {
+            out.push(p);
+        }
+    }
+}
+
+fn security_no_unsafe() -> u64 {
+    // The scanner finds what it should and skips comments and strings.
+    assert_eq!(unsafe_uses("fn f() { unsafe { g() } }\n"), vec![1]);
+    assert_eq!(unsafe_uses("// unsafe\n/* unsafe */ let s = \"unsafe\"; let r = r#\"unsafe\"#;\nunsafe fn x() {}"), vec![3]);
+    assert!(unsafe_uses("let unsafe_code = 1; #![forbid(unsafe_code)]").is_empty());
+    let mut files = Vec::new();
+    rust_files(&repo().join("src"), &mut files);
+    assert!(files.len() > 20);
+    let mut found = Vec::new();
+    for f in &files {
+        for l in unsafe_uses(&std::fs::read_to_string(f).unwrap()) {
+            found.push(format!("{}:{l}", f.strip_prefix(repo()).unwrap().display()));
+        }
+    }
+    assert!(found.is_empty(), "`unsafe` in the crate: {found:?}");
+    files.len() as u64
+}
+
+fn security(_len: &Len) -> Row {
+    let t = Instant::now();
+    let mut inputs = 0;
+    inputs += security_sockets();
+    inputs += security_tcp();
+    inputs += security_session_files();
+    inputs += security_size_limits();
+    let scanned = security_no_unsafe();
+    Row {
+        name: "security walls",
+        secs: t.elapsed().as_secs_f64(),
+        fig: Fig { inputs, sessions: 1, ..Fig::default() },
+        note: format!("ipc 0700/0600, tcp remote refused (exit 2) or warned, files 0600/0700 summaries only, size limits, no unsafe in {scanned} files"),
+    }
+}
+
+#[test]
+fn security_sockets_files_limits_and_no_unsafe() {
+    short(security);
+}
+
+// ---------------------------------------------------------------- 9. figures (full length)
+
+/// The full-length runs, one after the other, then the figures table:
+/// `cargo test --release --test reliability -- --ignored --nocapture figures`
+#[test]
+#[ignore = "full length (about 8 minutes): cargo test --release --test reliability -- --ignored --nocapture figures"]
+fn figures() {
+    let _g = serial();
+    let mut rows = Vec::new();
+    type Scenario = fn(&Len) -> Row;
+    let all: [(&str, Scenario); 8] = [
+        ("flood", flood),
+        ("shim", shim_restarts),
+        ("hang", hung_calls),
+        ("state", state_faults),
+        ("qtable", qtable_swaps),
+        ("kill", daemon_kills),
+        ("soak", soak),
+        ("security", security),
+    ];
+    // SAR_FIGURES=flood,soak runs only those.
+    let only = std::env::var("SAR_FIGURES").ok();
+    for (name, f) in all {
+        if only.as_deref().is_some_and(|o| !o.split(',').any(|x| x == name)) {
+            continue;
+        }
+        let r = f(&FULL);
+        eprintln!("{}", row_line(&r));
+        rows.push(r);
+    }
+    let t = table(&rows, "full length");
+    eprintln!("{t}");
+}
