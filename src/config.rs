@@ -45,6 +45,7 @@ pub struct DaemonConfig {
     pub max_events_per_tick: usize,
     pub event_queue: usize,
     pub fault_injection: bool,
+    pub assets_dir: String,
 }
 
 #[derive(Debug, Clone, Deserialize, PartialEq)]

@@ -15,7 +15,8 @@
 //!
 //! Shutdown is a first-class path: SIGTERM/SIGINT stop the robot speaking,
 //! write the session's `end` record, flush, and exit 0 well within 2 s.
-//! SIGHUP re-reads the Q-tables at once.
+//! SIGHUP re-reads the Q-tables at once, and the personalities and recipe
+//! (applied from the next session).
 
 pub mod link;
 pub mod notify;
@@ -134,16 +135,29 @@ struct Assets {
     recipe: Recipe,
 }
 
+/// Loads the personalities and the recipe: from `daemon.assets_dir` when
+/// set (`personalities/<name>.toml`, `recipes/<id>.toml`), else the ones
+/// built into the binary (a recipe may also be a path).
 fn load_assets(cfg: &Config) -> Result<Assets, String> {
     let engagement = EngagementParams::builtin().map_err(|e| e.to_string())?;
+    let dir = PathBuf::from(&cfg.daemon.assets_dir);
     let mut personalities = Vec::new();
     for p in [Personality::Extrovert, Personality::Introvert] {
-        personalities.push((
-            p,
-            PersonalityProfile::resolve(p.label()).map_err(|e| e.to_string())?,
-        ));
+        let profile = if cfg.daemon.assets_dir.is_empty() {
+            PersonalityProfile::resolve(p.label())
+        } else {
+            let path = dir.join("personalities").join(format!("{}.toml", p.label()));
+            PersonalityProfile::load(&crate::assets::Source::Path(path))
+        };
+        personalities.push((p, profile.map_err(|e| e.to_string())?));
     }
-    let recipe = Recipe::resolve(&cfg.session.recipe).map_err(|e| e.to_string())?;
+    let in_dir = dir.join("recipes").join(format!("{}.toml", cfg.session.recipe));
+    let recipe = if !cfg.daemon.assets_dir.is_empty() && in_dir.is_file() {
+        Recipe::load(&crate::assets::Source::Path(in_dir))
+    } else {
+        Recipe::resolve(&cfg.session.recipe)
+    }
+    .map_err(|e| e.to_string())?;
     Ok(Assets {
         engagement,
         personalities,
@@ -191,6 +205,8 @@ struct Shell {
     opts: RunOptions,
     set: Settings,
     assets: Assets,
+    /// Assets reloaded (SIGHUP) during a session, for the next one.
+    pending_assets: Option<Assets>,
     tables: qwatch::Tables,
     writer: records::RecordWriter,
     link: Link,
@@ -295,6 +311,7 @@ async fn main_loop(cfg: Config, opts: RunOptions) -> Result<RunSummary, String> 
         opts,
         set,
         assets,
+        pending_assets: None,
         tables,
         writer,
         link,
@@ -332,10 +349,11 @@ async fn main_loop(cfg: Config, opts: RunOptions) -> Result<RunSummary, String> 
             _ = sigterm.recv() => sh.stop_reason = Some("SIGTERM"),
             _ = sigint.recv() => sh.stop_reason = Some("SIGINT"),
             _ = sighup.recv() => {
-                info!("SIGHUP: re-reading Q-tables");
+                info!("SIGHUP: re-reading Q-tables, personalities and recipe");
                 let o = sh.tables.poll(true);
                 sh.summary.qtables_loaded += o.loaded as u64;
                 sh.summary.qtables_refused += o.refused as u64;
+                sh.reload_assets();
             }
             scheduled = interval.tick() => {
                 let woke = tokio::time::Instant::now();
@@ -475,6 +493,24 @@ impl Shell {
         self.housekeeping(now);
     }
 
+    /// SIGHUP: re-reads personalities and recipe. They stay fixed for a
+    /// session, so a session in progress keeps its own; the new ones apply
+    /// from the next session. A file that does not check is refused and the
+    /// current ones stay.
+    fn reload_assets(&mut self) {
+        match load_assets(&self.cfg) {
+            Ok(a) if self.game.is_some() => {
+                info!("reloaded personalities and recipe: they apply from the next session");
+                self.pending_assets = Some(a);
+            }
+            Ok(a) => {
+                info!("reloaded personalities and recipe");
+                self.assets = a;
+            }
+            Err(e) => error!("SIGHUP: {e}; keeping the current personalities and recipe"),
+        }
+    }
+
     fn maybe_start(&mut self, now: Duration) {
         let cond = match self.set.start.as_str() {
             "immediately" => true,
@@ -488,6 +524,9 @@ impl Shell {
         let since = *self.ready_since.get_or_insert(now);
         if now.saturating_sub(since) < self.set.start_delay && !self.caregiver.start {
             return;
+        }
+        if let Some(a) = self.pending_assets.take() {
+            self.assets = a;
         }
         let s = &self.cfg.session;
         self.personality = self.caregiver.personality.or_else(|| Personality::from_label(&s.personality)).unwrap_or(Personality::Extrovert);
