@@ -869,7 +869,7 @@ fn state_faults(_len: &Len) -> Row {
             }
         }
         let done = completed(&dir);
-        assert!(wait_for(Duration::from_secs(30), || completed(&dir) >= done + 1), "no record after the directory came back: {}", logs(&tmp.0));
+        assert!(wait_for(Duration::from_secs(30), || completed(&dir) > done), "no record after the directory came back: {}", logs(&tmp.0));
         hwm = hwm.max(proc_status_kb(d.id(), "VmHWM").unwrap_or(0));
         let (dst, _) = term(&mut d);
         kill(&mut sim);
