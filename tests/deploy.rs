@@ -59,7 +59,9 @@ impl Drop for TempDir {
 
 /// The binary the bundle carries: `SAR_ADAPT_BIN` (CI: the i686 build) or the host's.
 fn bin_under_test() -> PathBuf {
-    std::env::var_os("SAR_ADAPT_BIN").map(PathBuf::from).unwrap_or_else(|| PathBuf::from(BIN))
+    std::env::var_os("SAR_ADAPT_BIN")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(BIN))
 }
 
 fn root() -> PathBuf {
@@ -292,7 +294,9 @@ fn sh(script: &str) -> Command {
 /// cross/bundle.sh into `dist`; returns the tarball's path.
 fn bundle(dist: &Path, assets: Option<&Path>) -> PathBuf {
     let mut cmd = sh("cross/bundle.sh");
-    cmd.arg("--out-dir").arg(dist).env("SAR_ADAPT_BINARY", bin_under_test());
+    cmd.arg("--out-dir")
+        .arg(dist)
+        .env("SAR_ADAPT_BINARY", bin_under_test());
     match assets {
         Some(a) => cmd.env("SAR_ADAPT_ASSETS", a),
         None => cmd.env_remove("SAR_ADAPT_ASSETS"),
@@ -848,7 +852,17 @@ fn the_installed_daemon_plays_a_session_against_the_simulator() {
     let ev = format!("ipc://{}/events.sock", run_dir.display());
     let cmd = format!("ipc://{}/commands.sock", run_dir.display());
     let mut sim = Command::new(&installed)
-        .args(["sim", "--events", &ev, "--commands", &cmd, "--speed", "20", "--sessions", "1"])
+        .args([
+            "sim",
+            "--events",
+            &ev,
+            "--commands",
+            &cmd,
+            "--speed",
+            "20",
+            "--sessions",
+            "1",
+        ])
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())
         .spawn()
@@ -867,13 +881,24 @@ fn the_installed_daemon_plays_a_session_against_the_simulator() {
     let _ = sim.kill();
     let _ = sim.wait();
     let log = read(&t.join("daemon.log"));
-    assert!(status.is_some_and(|s| s.success()), "installed daemon did not finish a session: {log}");
+    assert!(
+        status.is_some_and(|s| s.success()),
+        "installed daemon did not finish a session: {log}"
+    );
     // It used the installed Q-tables, not the built-in fallback.
     assert!(!log.contains("built into this binary"), "{log}");
     let sessions = home.join(".local/state/sar-adapt/sessions");
     let files = files_in(&sessions, &["jsonl"]);
     assert_eq!(files.len(), 1, "one session file in {}", sessions.display());
     let text = read(&files[0]);
-    assert_eq!(text.lines().filter(|l| l.contains("\"type\":\"question\"")).count(), 8);
-    assert!(text.lines().last().is_some_and(|l| l.contains("\"type\":\"end\"") && l.contains("completed")));
+    assert_eq!(
+        text.lines()
+            .filter(|l| l.contains("\"type\":\"question\""))
+            .count(),
+        8
+    );
+    assert!(text
+        .lines()
+        .last()
+        .is_some_and(|l| l.contains("\"type\":\"end\"") && l.contains("completed")));
 }

@@ -27,7 +27,10 @@ const SCALE: u32 = 15;
 
 fn target_dir() -> PathBuf {
     // CARGO_TARGET_TMPDIR is <target>/tmp, whatever CARGO_TARGET_DIR says.
-    Path::new(env!("CARGO_TARGET_TMPDIR")).parent().map(Path::to_path_buf).unwrap_or_else(|| repo().join("target"))
+    Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .parent()
+        .map(Path::to_path_buf)
+        .unwrap_or_else(|| repo().join("target"))
 }
 
 fn fnv1a(bytes: &[u8]) -> u64 {
@@ -40,12 +43,23 @@ fn fnv1a(bytes: &[u8]) -> u64 {
 }
 
 fn run_logged(cmd: &mut Command, what: &str) -> Result<String, String> {
-    let out = cmd.stdin(Stdio::null()).output().map_err(|e| format!("{what}: cannot run: {e}"))?;
-    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    let out = cmd
+        .stdin(Stdio::null())
+        .output()
+        .map_err(|e| format!("{what}: cannot run: {e}"))?;
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
     if !out.status.success() {
         let tail: Vec<&str> = text.lines().rev().take(25).collect();
         let tail: Vec<&str> = tail.into_iter().rev().collect();
-        return Err(format!("{what} failed ({}):\n{}", out.status, tail.join("\n")));
+        return Err(format!(
+            "{what} failed ({}):\n{}",
+            out.status,
+            tail.join("\n")
+        ));
     }
     Ok(text)
 }
@@ -70,7 +84,10 @@ impl DirLock {
                         continue;
                     }
                     if t.elapsed() > Duration::from_secs(900) {
-                        return Err(format!("waited 15 min for {}: remove it if no test is installing", path.display()));
+                        return Err(format!(
+                            "waited 15 min for {}: remove it if no test is installing",
+                            path.display()
+                        ));
                     }
                     std::thread::sleep(Duration::from_millis(200));
                 }
@@ -101,24 +118,49 @@ fn make_venv() -> Result<PathBuf, String> {
     let marker = venv.join(".sar-adapt-requirements");
     let py = venv.join("bin/python");
     let _lock = DirLock::take(target.join("py-venv.lock"))?;
-    if std::fs::read_to_string(&marker).ok().as_deref() == Some(marker_text.as_str()) && py.exists() {
-        eprintln!("naoqi_e2e: reusing {} ({})", venv.display(), marker_text.trim());
+    if std::fs::read_to_string(&marker).ok().as_deref() == Some(marker_text.as_str()) && py.exists()
+    {
+        eprintln!(
+            "naoqi_e2e: reusing {} ({})",
+            venv.display(),
+            marker_text.trim()
+        );
         return Ok(py);
     }
     let t = Instant::now();
-    eprintln!("naoqi_e2e: installing {} into {}", req_path.display(), venv.display());
+    eprintln!(
+        "naoqi_e2e: installing {} into {}",
+        req_path.display(),
+        venv.display()
+    );
     let _ = std::fs::remove_dir_all(&venv);
-    run_logged(Command::new(&python).args(["-m", "venv"]).arg(&venv), &format!("`{python} -m venv {}`", venv.display()))
-        .map_err(|e| format!("{e}\nOn Debian: apt-get install python3-venv."))?;
+    run_logged(
+        Command::new(&python).args(["-m", "venv"]).arg(&venv),
+        &format!("`{python} -m venv {}`", venv.display()),
+    )
+    .map_err(|e| format!("{e}\nOn Debian: apt-get install python3-venv."))?;
     run_logged(
         Command::new(&py)
-            .args(["-m", "pip", "install", "--disable-pip-version-check", "--no-input", "-q", "-r"])
+            .args([
+                "-m",
+                "pip",
+                "install",
+                "--disable-pip-version-check",
+                "--no-input",
+                "-q",
+                "-r",
+            ])
             .arg(&req_path),
         "pip install -r tests/python/requirements.txt",
     )
-    .map_err(|e| format!("{e}\nThe tests need PyPI (or a mirror set with PIP_INDEX_URL) the first time."))?;
+    .map_err(|e| {
+        format!("{e}\nThe tests need PyPI (or a mirror set with PIP_INDEX_URL) the first time.")
+    })?;
     std::fs::write(&marker, &marker_text).map_err(|e| format!("{}: {e}", marker.display()))?;
-    eprintln!("naoqi_e2e: venv ready in {:.1} s", t.elapsed().as_secs_f64());
+    eprintln!(
+        "naoqi_e2e: venv ready in {:.1} s",
+        t.elapsed().as_secs_f64()
+    );
     Ok(py)
 }
 
@@ -171,7 +213,10 @@ struct Robot {
 
 impl Drop for Robot {
     fn drop(&mut self) {
-        for c in [self.shim.as_mut(), self.fake.as_mut(), self.daemon.as_mut()].into_iter().flatten() {
+        for c in [self.shim.as_mut(), self.fake.as_mut(), self.daemon.as_mut()]
+            .into_iter()
+            .flatten()
+        {
             let _ = c.kill();
             let _ = c.wait();
         }
@@ -182,11 +227,24 @@ impl Robot {
     fn start(name: &str, personality: &str, seed: u64) -> Robot {
         python();
         let tmp = Tmp::new(name);
-        let mut r = Robot { tmp, daemon: None, fake: None, shim: None, url: String::new(), fakes: 0, shims: 0, seed };
+        let mut r = Robot {
+            tmp,
+            daemon: None,
+            fake: None,
+            shim: None,
+            url: String::new(),
+            fakes: 0,
+            shims: 0,
+            seed,
+        };
         r.start_fake(None);
         std::fs::create_dir_all(r.tmp.path("qtables")).unwrap();
         for m in ["healthy", "mci"] {
-            std::fs::copy(repo().join(format!("assets/qtables/{m}.qtable")), r.tmp.path(&format!("qtables/{m}.qtable"))).unwrap();
+            std::fs::copy(
+                repo().join(format!("assets/qtables/{m}.qtable")),
+                r.tmp.path(&format!("qtables/{m}.qtable")),
+            )
+            .unwrap();
         }
         // Answers come at least 0.8 s (real time) after a question, so that
         // the perception window holds enough 10 Hz samples: the answer and
@@ -206,14 +264,28 @@ impl Robot {
             .args(["--qtable-dir", r.tmp.path("qtables").to_str().unwrap()])
             .args(["--summary", r.tmp.path("summary.json").to_str().unwrap()])
             .args(["--personality", personality, "--profile", "healthy"])
-            .args(["--time-scale", &SCALE.to_string(), "--sessions", "1", "--seed", &seed.to_string()])
+            .args([
+                "--time-scale",
+                &SCALE.to_string(),
+                "--sessions",
+                "1",
+                "--seed",
+                &seed.to_string(),
+            ])
             .stdout(std::fs::File::create(r.tmp.path("daemon.out")).unwrap())
             .stderr(std::fs::File::create(r.tmp.path("daemon.log")).unwrap())
             .stdin(Stdio::null())
             .spawn()
             .unwrap();
         r.daemon = Some(daemon);
-        assert!(wait_for(Duration::from_secs(10), || r.tmp.path("run/events.sock").exists()), "daemon did not bind: {}", r.daemon_log());
+        assert!(
+            wait_for(Duration::from_secs(10), || r
+                .tmp
+                .path("run/events.sock")
+                .exists()),
+            "daemon did not bind: {}",
+            r.daemon_log()
+        );
         r.start_shim(&[]);
         r
     }
@@ -226,7 +298,12 @@ impl Robot {
         let child = pycmd(&python())
             .arg(fake_path())
             .args(["--listen", listen.unwrap_or("tcp://127.0.0.1:0")])
-            .args(["--seed", &self.seed.to_string(), "--time-scale", &SCALE.to_string()])
+            .args([
+                "--seed",
+                &self.seed.to_string(),
+                "--time-scale",
+                &SCALE.to_string(),
+            ])
             .arg("--calls")
             .arg(self.tmp.path(&format!("fake{n}.calls.jsonl")))
             .arg("--truth")
@@ -248,8 +325,15 @@ impl Robot {
                 None => false,
             }
         });
-        assert!(up, "fake Pepper {n} printed no URL: {}", self.read(&format!("fake{n}.log")));
-        assert!(url.starts_with("tcp://127.0.0.1:"), "fake Pepper URL {url:?}");
+        assert!(
+            up,
+            "fake Pepper {n} printed no URL: {}",
+            self.read(&format!("fake{n}.log"))
+        );
+        assert!(
+            url.starts_with("tcp://127.0.0.1:"),
+            "fake Pepper URL {url:?}"
+        );
         if let Some(l) = listen {
             assert_eq!(url, l, "the fake Pepper came back on another port");
         }
@@ -262,8 +346,14 @@ impl Robot {
         let mut c = pycmd(&python());
         c.arg(shim_path())
             .args(["--qi-url", &self.url])
-            .args(["--events", &format!("ipc://{}/run/events.sock", self.tmp.0.display())])
-            .args(["--commands", &format!("ipc://{}/run/commands.sock", self.tmp.0.display())])
+            .args([
+                "--events",
+                &format!("ipc://{}/run/events.sock", self.tmp.0.display()),
+            ])
+            .args([
+                "--commands",
+                &format!("ipc://{}/run/commands.sock", self.tmp.0.display()),
+            ])
             .envs(extra_env.iter().copied())
             .stdout(std::fs::File::create(self.tmp.path(&format!("shim{n}.out"))).unwrap())
             .stderr(std::fs::File::create(self.tmp.path(&format!("shim{n}.log"))).unwrap())
@@ -282,10 +372,16 @@ impl Robot {
     fn logs(&self) -> String {
         let mut s = format!("--- daemon.log\n{}", tail(&self.daemon_log(), 40));
         for n in 1..=self.shims {
-            s += &format!("\n--- shim{n}.log\n{}", tail(&self.read(&format!("shim{n}.log")), 40));
+            s += &format!(
+                "\n--- shim{n}.log\n{}",
+                tail(&self.read(&format!("shim{n}.log")), 40)
+            );
         }
         for n in 1..=self.fakes {
-            s += &format!("\n--- fake{n}.log\n{}", tail(&self.read(&format!("fake{n}.log")), 15));
+            s += &format!(
+                "\n--- fake{n}.log\n{}",
+                tail(&self.read(&format!("fake{n}.log")), 15)
+            );
         }
         s
     }
@@ -302,28 +398,47 @@ impl Robot {
     fn session(&self) -> Vec<Value> {
         let dir = self.tmp.path("state/sessions");
         let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
-            .map(|rd| rd.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.extension().is_some_and(|x| x == "jsonl")).collect())
+            .map(|rd| {
+                rd.filter_map(|e| e.ok().map(|e| e.path()))
+                    .filter(|p| p.extension().is_some_and(|x| x == "jsonl"))
+                    .collect()
+            })
             .unwrap_or_default();
         files.sort();
         files.first().map(|f| read_lines(f)).unwrap_or_default()
     }
 
     fn questions(&self) -> Vec<Value> {
-        self.session().into_iter().filter(|r| r["type"] == "question").collect()
+        self.session()
+            .into_iter()
+            .filter(|r| r["type"] == "question")
+            .collect()
     }
 
     fn wait_daemon(&mut self, limit: Duration) {
         let status = wait_exit(self.daemon.as_mut().unwrap(), limit);
-        assert!(status.is_some_and(|s| s.success()), "daemon did not finish ({status:?}):\n{}", self.logs());
+        assert!(
+            status.is_some_and(|s| s.success()),
+            "daemon did not finish ({status:?}):\n{}",
+            self.logs()
+        );
     }
 
     /// SIGTERM to the shim: it must unsubscribe and exit 0.
     fn stop_shim(&mut self) {
         let shim = self.shim.as_mut().unwrap();
-        assert!(shim.try_wait().unwrap().is_none(), "the shim died:\n{}", self.logs());
+        assert!(
+            shim.try_wait().unwrap().is_none(),
+            "the shim died:\n{}",
+            self.logs()
+        );
         signal(self.shim.as_ref().unwrap(), "TERM");
         let status = wait_exit(self.shim.as_mut().unwrap(), Duration::from_secs(8));
-        assert!(status.is_some_and(|s| s.success()), "shim exit {status:?}:\n{}", self.logs());
+        assert!(
+            status.is_some_and(|s| s.success()),
+            "shim exit {status:?}:\n{}",
+            self.logs()
+        );
     }
 
     fn stop_fake(&mut self) {
@@ -376,8 +491,13 @@ fn says(calls: &[Value]) -> Vec<Say> {
         .filter(|c| c["service"] == "ALTextToSpeech" && c["method"] == "say")
         .map(|c| {
             let raw = c["args"][0].as_str().unwrap_or_default();
-            let (voice, text) = parse_tagged(raw).unwrap_or_else(|| panic!("say without the inline tags: {raw:?}"));
-            Say { t: c["t"].as_f64().unwrap_or(0.0), voice, text }
+            let (voice, text) =
+                parse_tagged(raw).unwrap_or_else(|| panic!("say without the inline tags: {raw:?}"));
+            Say {
+                t: c["t"].as_f64().unwrap_or(0.0),
+                voice,
+                text,
+            }
         })
         .collect()
 }
@@ -385,8 +505,15 @@ fn says(calls: &[Value]) -> Vec<Say> {
 fn animations(calls: &[Value]) -> Vec<(f64, String)> {
     calls
         .iter()
-        .filter(|c| c["service"] == "ALAnimationPlayer" && (c["method"] == "run" || c["method"] == "runTag"))
-        .map(|c| (c["t"].as_f64().unwrap_or(0.0), c["args"][0].as_str().unwrap_or_default().to_string()))
+        .filter(|c| {
+            c["service"] == "ALAnimationPlayer" && (c["method"] == "run" || c["method"] == "runTag")
+        })
+        .map(|c| {
+            (
+                c["t"].as_f64().unwrap_or(0.0),
+                c["args"][0].as_str().unwrap_or_default().to_string(),
+            )
+        })
         .collect()
 }
 
@@ -403,13 +530,21 @@ struct Personality {
 
 impl Personality {
     fn load(name: &str) -> Personality {
-        let text = std::fs::read_to_string(repo().join(format!("assets/personalities/{name}.toml"))).unwrap();
-        Personality { toml: text.parse::<toml::Table>().unwrap() }
+        let text =
+            std::fs::read_to_string(repo().join(format!("assets/personalities/{name}.toml")))
+                .unwrap();
+        Personality {
+            toml: text.parse::<toml::Table>().unwrap(),
+        }
     }
 
     fn voice_of(v: &toml::Value) -> (i64, i64, i64) {
         let g = |k: &str| v.get(k).and_then(|x| x.as_integer()).unwrap();
-        (g("volume").clamp(0, 100), g("speed").clamp(50, 400), g("pitch").clamp(50, 200))
+        (
+            g("volume").clamp(0, 100),
+            g("speed").clamp(50, 400),
+            g("pitch").clamp(50, 200),
+        )
     }
 
     fn base(&self) -> (i64, i64, i64) {
@@ -457,7 +592,11 @@ impl Personality {
         let p: Vec<&str> = phrase_id.split('/').collect();
         assert_eq!(p.len(), 5, "phrase id {phrase_id}");
         let i: usize = p[4].parse().unwrap();
-        self.toml["feedback"][p[1]][p[2]][p[3]].as_array().unwrap()[i].as_str().unwrap().trim().to_string()
+        self.toml["feedback"][p[1]][p[2]][p[3]].as_array().unwrap()[i]
+            .as_str()
+            .unwrap()
+            .trim()
+            .to_string()
     }
 
     fn all_feedback(&self) -> BTreeSet<String> {
@@ -476,7 +615,13 @@ impl Personality {
 }
 
 fn strings(v: &toml::Value) -> Vec<String> {
-    v.as_array().map(|a| a.iter().filter_map(|x| x.as_str().map(str::to_string)).collect()).unwrap_or_default()
+    v.as_array()
+        .map(|a| {
+            a.iter()
+                .filter_map(|x| x.as_str().map(str::to_string))
+                .collect()
+        })
+        .unwrap_or_default()
 }
 
 /// The session file is complete: start, 8 questions, end `completed`.
@@ -488,7 +633,11 @@ fn assert_complete(r: &Robot, personality: &str) -> Vec<Value> {
     let end = recs.last().unwrap();
     assert_eq!(end["type"], "end", "session not complete:\n{}", r.logs());
     assert_eq!(end["reason"], "completed", "{end}\n{}", r.logs());
-    let qs: Vec<Value> = recs.iter().filter(|x| x["type"] == "question").cloned().collect();
+    let qs: Vec<Value> = recs
+        .iter()
+        .filter(|x| x["type"] == "question")
+        .cloned()
+        .collect();
     let idx: Vec<u64> = qs.iter().map(|q| q["index"].as_u64().unwrap()).collect();
     assert_eq!(idx, (0..8).collect::<Vec<u64>>(), "8 questions in order");
     assert_eq!(end["questions"], 8);
@@ -512,19 +661,37 @@ fn whole_game(personality: &str, seed: u64) -> Vec<(i64, i64, i64)> {
     // Every utterance carries one of this personality's voices as inline tags.
     let voices = p.voices();
     for s in &said {
-        assert!(voices.contains(&s.voice), "{personality}: voice {:?} of {:?} not in {voices:?}", s.voice, s.text);
+        assert!(
+            voices.contains(&s.voice),
+            "{personality}: voice {:?} of {:?} not in {voices:?}",
+            s.voice,
+            s.text
+        );
     }
     assert_eq!(said[0].voice, p.base(), "the greeting in the base voice");
 
     // Each question's feedback was said, in order, in the chosen action's voice.
     let all_fb = p.all_feedback();
-    let fb_said: Vec<&Say> = said.iter().filter(|s| all_fb.contains(s.text.trim())).collect();
-    let want: Vec<String> = qs.iter().map(|q| p.feedback(q["phrase_id"].as_str().unwrap())).collect();
+    let fb_said: Vec<&Say> = said
+        .iter()
+        .filter(|s| all_fb.contains(s.text.trim()))
+        .collect();
+    let want: Vec<String> = qs
+        .iter()
+        .map(|q| p.feedback(q["phrase_id"].as_str().unwrap()))
+        .collect();
     let got: Vec<String> = fb_said.iter().map(|s| s.text.trim().to_string()).collect();
-    assert_eq!(got, want, "{personality}: the feedback phrases the robot said vs the session file");
+    assert_eq!(
+        got, want,
+        "{personality}: the feedback phrases the robot said vs the session file"
+    );
     for (q, s) in qs.iter().zip(&fb_said) {
         let action = q["action"].as_str().unwrap();
-        assert_eq!(s.voice, p.action_voice(action), "{personality}: feedback voice for {action}");
+        assert_eq!(
+            s.voice,
+            p.action_voice(action),
+            "{personality}: feedback voice for {action}"
+        );
     }
 
     // Animations: each belongs to the utterance closest in time (commands of
@@ -533,9 +700,19 @@ fn whole_game(personality: &str, seed: u64) -> Vec<(i64, i64, i64)> {
     let all_anims = p.all_animations();
     let mut feedback_anims = 0;
     for (t, name) in &anims {
-        assert!(all_anims.contains(name), "{personality}: animation {name} not in the personality file");
-        let nearest = said.iter().min_by(|a, b| (a.t - t).abs().total_cmp(&(b.t - t).abs())).unwrap();
-        assert!((nearest.t - t).abs() < 0.5, "{personality}: animation {name} {:.3} s from any utterance", (nearest.t - t).abs());
+        assert!(
+            all_anims.contains(name),
+            "{personality}: animation {name} not in the personality file"
+        );
+        let nearest = said
+            .iter()
+            .min_by(|a, b| (a.t - t).abs().total_cmp(&(b.t - t).abs()))
+            .unwrap();
+        assert!(
+            (nearest.t - t).abs() < 0.5,
+            "{personality}: animation {name} {:.3} s from any utterance",
+            (nearest.t - t).abs()
+        );
         if let Some(i) = fb_said.iter().position(|s| std::ptr::eq(*s, nearest)) {
             let action = qs[i]["action"].as_str().unwrap();
             assert!(
@@ -548,26 +725,53 @@ fn whole_game(personality: &str, seed: u64) -> Vec<(i64, i64, i64)> {
     }
 
     // The session file matches what the person did in front of the robot.
-    let truth: Vec<Value> = r.truth(1).into_iter().filter(|t| t["kind"] == "answer" && t["heard"] == true).collect();
+    let truth: Vec<Value> = r
+        .truth(1)
+        .into_iter()
+        .filter(|t| t["kind"] == "answer" && t["heard"] == true)
+        .collect();
     let (mut gaze_ok, mut smile_ok) = (0, 0);
     for q in &qs {
         let i = q["index"].as_u64().unwrap();
-        let tr = truth.iter().rev().find(|t| t["question"].as_u64() == Some(i)).unwrap_or_else(|| panic!("no answer to question {i} in the truth"));
+        let tr = truth
+            .iter()
+            .rev()
+            .find(|t| t["question"].as_u64() == Some(i))
+            .unwrap_or_else(|| panic!("no answer to question {i} in the truth"));
         let a = &q["answer"];
         assert_eq!(a["timed_out"], false, "question {i} timed out: {q}");
         assert_eq!(a["asked"], 1, "question {i} asked again: {q}");
-        assert_eq!(a["right"], tr["right"], "question {i}: right/wrong: {q} vs {tr}");
+        assert_eq!(
+            a["right"], tr["right"],
+            "question {i}: right/wrong: {q} vs {tr}"
+        );
         assert_eq!(a["option"], tr["option"], "question {i}: option understood");
-        assert_eq!(norm(a["heard"].as_str().unwrap_or_default()), norm(tr["phrase"].as_str().unwrap()), "question {i}: heard");
+        assert_eq!(
+            norm(a["heard"].as_str().unwrap_or_default()),
+            norm(tr["phrase"].as_str().unwrap()),
+            "question {i}: heard"
+        );
         gaze_ok += usize::from(q["perception"]["gaze"] == tr["gaze"]);
         smile_ok += usize::from(q["perception"]["smile"] == tr["smile"]);
     }
     // 10 Hz samples over >= 1 s per question: a sample or two from before
     // the person changed their look cannot outvote the rest.
-    assert!(gaze_ok >= 7 && smile_ok >= 7, "{personality}: gaze {gaze_ok}/8, smile {smile_ok}/8 as shown");
+    assert!(
+        gaze_ok >= 7 && smile_ok >= 7,
+        "{personality}: gaze {gaze_ok}/8, smile {smile_ok}/8 as shown"
+    );
     // The question prompts were all said, each once.
-    let asked: Vec<u64> = r.truth(1).iter().filter(|t| t["kind"] == "answer").filter_map(|t| t["question"].as_u64()).collect();
-    assert_eq!(asked, (0..8).collect::<Vec<u64>>(), "questions answered in order, once each");
+    let asked: Vec<u64> = r
+        .truth(1)
+        .iter()
+        .filter(|t| t["kind"] == "answer")
+        .filter_map(|t| t["question"].as_u64())
+        .collect();
+    assert_eq!(
+        asked,
+        (0..8).collect::<Vec<u64>>(),
+        "questions answered in order, once each"
+    );
 
     // Vocabulary the way NAOqi wants it, every time.
     let asr: Vec<(String, Value)> = calls
@@ -579,20 +783,45 @@ fn whole_game(personality: &str, seed: u64) -> Vec<(i64, i64, i64)> {
     assert!(sets >= 9, "{sets} vocabularies set");
     for (i, (m, _)) in asr.iter().enumerate() {
         if m == "setVocabulary" {
-            assert!(i >= 2 && asr[i - 2].0 == "pause" && asr[i - 2].1[0] == true && asr[i - 1].0 == "setLanguage", "{:?}", &asr[i.saturating_sub(2)..=i]);
-            assert!(asr[i + 1].0 == "pause" && asr[i + 1].1[0] == false, "engine resumed after setVocabulary");
+            assert!(
+                i >= 2
+                    && asr[i - 2].0 == "pause"
+                    && asr[i - 2].1[0] == true
+                    && asr[i - 1].0 == "setLanguage",
+                "{:?}",
+                &asr[i.saturating_sub(2)..=i]
+            );
+            assert!(
+                asr[i + 1].0 == "pause" && asr[i + 1].1[0] == false,
+                "engine resumed after setVocabulary"
+            );
         }
     }
     // SIGTERM: everything unsubscribed.
-    let unsub: BTreeSet<&str> = calls.iter().filter(|c| c["method"] == "unsubscribe").filter_map(|c| c["service"].as_str()).collect();
+    let unsub: BTreeSet<&str> = calls
+        .iter()
+        .filter(|c| c["method"] == "unsubscribe")
+        .filter_map(|c| c["service"].as_str())
+        .collect();
     assert_eq!(
         unsub,
-        BTreeSet::from(["ALFaceCharacteristics", "ALGazeAnalysis", "ALPeoplePerception", "ALSpeechRecognition"]),
+        BTreeSet::from([
+            "ALFaceCharacteristics",
+            "ALGazeAnalysis",
+            "ALPeoplePerception",
+            "ALSpeechRecognition"
+        ]),
         "unsubscribed on SIGTERM"
     );
     let summary = read_json(&r.tmp.path("summary.json"));
-    assert_eq!(summary["bad_messages"], 0, "the daemon dropped messages from the shim: {summary}");
-    assert_eq!(summary["events_rejected"], 0, "the daemon rejected events from the shim: {summary}");
+    assert_eq!(
+        summary["bad_messages"], 0,
+        "the daemon dropped messages from the shim: {summary}"
+    );
+    assert_eq!(
+        summary["events_rejected"], 0,
+        "the daemon rejected events from the shim: {summary}"
+    );
     eprintln!(
         "naoqi_e2e: {personality}: game {game_s:.1} s, {} utterances, {} animations ({feedback_anims} with feedback), gaze {gaze_ok}/8 smile {smile_ok}/8, score {}",
         said.len(),
@@ -613,17 +842,40 @@ fn the_shim_is_python_2_7_and_3_7_compatible() {
         .arg(repo().join("assets/shim"))
         .output()
         .expect("vermin");
-    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
-    assert!(out.status.success(), "vermin: the shim needs a newer Python than 2.7 / 3.7:\n{text}");
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        out.status.success(),
+        "vermin: the shim needs a newer Python than 2.7 / 3.7:\n{text}"
+    );
     let lower = text.to_lowercase();
-    assert!(!lower.contains("incompatible") && !lower.contains("not met"), "vermin:\n{text}");
-    assert!(text.contains("Minimum required versions: 2."), "vermin found no Python 2 compatibility:\n{text}");
+    assert!(
+        !lower.contains("incompatible") && !lower.contains("not met"),
+        "vermin:\n{text}"
+    );
+    assert!(
+        text.contains("Minimum required versions: 2."),
+        "vermin found no Python 2 compatibility:\n{text}"
+    );
     // A real Python 2.7, when there is one, must at least compile it.
     match python27() {
         Some(p) => {
-            let code = "import sys; compile(open(sys.argv[1]).read(), sys.argv[1], 'exec'); print('ok')";
-            let o = Command::new(&p).args(["-c", code]).arg(shim_path()).output().unwrap();
-            assert!(o.status.success() && String::from_utf8_lossy(&o.stdout).contains("ok"), "{} cannot compile the shim:\n{}", p.display(), String::from_utf8_lossy(&o.stderr));
+            let code =
+                "import sys; compile(open(sys.argv[1]).read(), sys.argv[1], 'exec'); print('ok')";
+            let o = Command::new(&p)
+                .args(["-c", code])
+                .arg(shim_path())
+                .output()
+                .unwrap();
+            assert!(
+                o.status.success() && String::from_utf8_lossy(&o.stdout).contains("ok"),
+                "{} cannot compile the shim:\n{}",
+                p.display(),
+                String::from_utf8_lossy(&o.stderr)
+            );
             eprintln!("naoqi_e2e: {} compiles the shim", p.display());
         }
         None => eprintln!("naoqi_e2e: no Python 2.7 here: only vermin checked 2.7"),
@@ -639,15 +891,24 @@ fn python27() -> Option<PathBuf> {
     }
     candidates.push("python2.7".into());
     let home = std::env::var("HOME").unwrap_or_default();
-    let pyenv = std::env::var("PYENV_ROOT").map(PathBuf::from).unwrap_or_else(|_| Path::new(&home).join(".pyenv"));
+    let pyenv = std::env::var("PYENV_ROOT")
+        .map(PathBuf::from)
+        .unwrap_or_else(|_| Path::new(&home).join(".pyenv"));
     if let Ok(rd) = std::fs::read_dir(pyenv.join("versions")) {
-        let mut v: Vec<PathBuf> = rd.flatten().filter(|e| e.file_name().to_string_lossy().starts_with("2.7")).map(|e| e.path().join("bin/python2.7")).collect();
+        let mut v: Vec<PathBuf> = rd
+            .flatten()
+            .filter(|e| e.file_name().to_string_lossy().starts_with("2.7"))
+            .map(|e| e.path().join("bin/python2.7"))
+            .collect();
         v.sort();
         candidates.extend(v);
     }
     candidates.into_iter().find(|c| {
         Command::new(c)
-            .args(["-c", "import sys; sys.exit(0 if sys.version_info[:2] == (2, 7) else 1)"])
+            .args([
+                "-c",
+                "import sys; sys.exit(0 if sys.version_info[:2] == (2, 7) else 1)",
+            ])
             .stdin(Stdio::null())
             .stdout(Stdio::null())
             .stderr(Stdio::null())
@@ -661,7 +922,12 @@ fn python27() -> Option<PathBuf> {
 fn py27_site(py2: &Path) -> Result<PathBuf, String> {
     let req_path = repo().join("tests/python/requirements-py27.txt");
     let req = std::fs::read(&req_path).map_err(|e| format!("{}: {e}", req_path.display()))?;
-    let version = run_logged(Command::new(py2).arg("-c").arg("import sys; print(sys.version)"), "python2.7 version")?;
+    let version = run_logged(
+        Command::new(py2)
+            .arg("-c")
+            .arg("import sys; print(sys.version)"),
+        "python2.7 version",
+    )?;
     let mut key = req.clone();
     key.extend_from_slice(version.trim().as_bytes());
     let marker_text = format!("{:016x}\n", fnv1a(&key));
@@ -674,7 +940,15 @@ fn py27_site(py2: &Path) -> Result<PathBuf, String> {
     let _ = std::fs::remove_dir_all(&site);
     run_logged(
         Command::new(py2)
-            .args(["-m", "pip", "install", "--disable-pip-version-check", "--no-input", "-q", "--target"])
+            .args([
+                "-m",
+                "pip",
+                "install",
+                "--disable-pip-version-check",
+                "--no-input",
+                "-q",
+                "--target",
+            ])
             .arg(&site)
             .arg("-r")
             .arg(&req_path),
@@ -688,10 +962,17 @@ fn py27_site(py2: &Path) -> Result<PathBuf, String> {
 fn the_shim_runs_under_python_2_7() {
     let py = python();
     let Some(py2) = python27() else {
-        eprintln!("naoqi_e2e: no Python 2.7 here (set SAR_PYTHON27): the shim was not run under 2.7");
+        eprintln!(
+            "naoqi_e2e: no Python 2.7 here (set SAR_PYTHON27): the shim was not run under 2.7"
+        );
         return;
     };
-    let site = py27_site(&py2).unwrap_or_else(|e| panic!("cannot install the shim's packages for {}:\n{e}", py2.display()));
+    let site = py27_site(&py2).unwrap_or_else(|e| {
+        panic!(
+            "cannot install the shim's packages for {}:\n{e}",
+            py2.display()
+        )
+    });
     let tmp = Tmp::new("qpy27");
     let t = Instant::now();
     let out = pycmd(&py)
@@ -707,8 +988,18 @@ fn the_shim_runs_under_python_2_7() {
         .unwrap();
     let text = String::from_utf8_lossy(&out.stdout).to_string();
     let shim_log = std::fs::read_to_string(tmp.path("shim.log")).unwrap_or_default();
-    assert!(out.status.success() && text.contains(", 0 failed"), "{text}\n{}\n--- shim.log\n{}", String::from_utf8_lossy(&out.stderr), tail(&shim_log, 60));
-    eprintln!("naoqi_e2e: Python 2.7 check ({}) in {:.1} s: {}", py2.display(), t.elapsed().as_secs_f64(), text.lines().last().unwrap_or_default());
+    assert!(
+        out.status.success() && text.contains(", 0 failed"),
+        "{text}\n{}\n--- shim.log\n{}",
+        String::from_utf8_lossy(&out.stderr),
+        tail(&shim_log, 60)
+    );
+    eprintln!(
+        "naoqi_e2e: Python 2.7 check ({}) in {:.1} s: {}",
+        py2.display(),
+        t.elapsed().as_secs_f64(),
+        text.lines().last().unwrap_or_default()
+    );
 }
 
 #[test]
@@ -725,8 +1016,17 @@ fn the_shim_speaks_the_protocol_and_survives_bad_input() {
         .unwrap();
     let text = String::from_utf8_lossy(&out.stdout).to_string();
     let shim_log = std::fs::read_to_string(tmp.path("shim.log")).unwrap_or_default();
-    assert!(out.status.success() && text.contains(", 0 failed"), "{text}\n{}\n--- shim.log\n{}", String::from_utf8_lossy(&out.stderr), tail(&shim_log, 60));
-    eprintln!("naoqi_e2e: protocol check in {:.1} s: {}", t.elapsed().as_secs_f64(), text.lines().last().unwrap_or_default());
+    assert!(
+        out.status.success() && text.contains(", 0 failed"),
+        "{text}\n{}\n--- shim.log\n{}",
+        String::from_utf8_lossy(&out.stderr),
+        tail(&shim_log, 60)
+    );
+    eprintln!(
+        "naoqi_e2e: protocol check in {:.1} s: {}",
+        t.elapsed().as_secs_f64(),
+        text.lines().last().unwrap_or_default()
+    );
 }
 
 #[test]
@@ -741,16 +1041,31 @@ fn a_whole_game_for_each_personality_through_naoqi() {
         voices.push(h.join().expect("game thread"));
     }
     let (e, i) = (&voices[0].1, &voices[1].1);
-    let max_i = (i.iter().map(|v| v.0).max().unwrap(), i.iter().map(|v| v.1).max().unwrap(), i.iter().map(|v| v.2).max().unwrap());
-    let min_e = (e.iter().map(|v| v.0).min().unwrap(), e.iter().map(|v| v.1).min().unwrap(), e.iter().map(|v| v.2).min().unwrap());
-    assert!(min_e.0 > max_i.0 && min_e.1 > max_i.1 && min_e.2 > max_i.2, "the extrovert's quietest, slowest, lowest {min_e:?} vs the introvert's loudest {max_i:?}");
+    let max_i = (
+        i.iter().map(|v| v.0).max().unwrap(),
+        i.iter().map(|v| v.1).max().unwrap(),
+        i.iter().map(|v| v.2).max().unwrap(),
+    );
+    let min_e = (
+        e.iter().map(|v| v.0).min().unwrap(),
+        e.iter().map(|v| v.1).min().unwrap(),
+        e.iter().map(|v| v.2).min().unwrap(),
+    );
+    assert!(
+        min_e.0 > max_i.0 && min_e.1 > max_i.1 && min_e.2 > max_i.2,
+        "the extrovert's quietest, slowest, lowest {min_e:?} vs the introvert's loudest {max_i:?}"
+    );
 }
 
 #[test]
 fn naoqi_restarts_mid_game_and_the_shim_reconnects() {
     python();
     let mut r = Robot::start("qnaoqi", "extrovert", 31);
-    assert!(wait_for(Duration::from_secs(60), || r.questions().len() >= 2), "no questions:\n{}", r.logs());
+    assert!(
+        wait_for(Duration::from_secs(60), || r.questions().len() >= 2),
+        "no questions:\n{}",
+        r.logs()
+    );
     let url = r.url.clone();
     Robot::kill(&mut r.fake);
     std::thread::sleep(Duration::from_millis(300));
@@ -761,7 +1076,12 @@ fn naoqi_restarts_mid_game_and_the_shim_reconnects() {
     let subscribed: BTreeSet<(String, String)> = calls
         .iter()
         .filter(|c| c["method"] == "subscribe" || c["method"] == "subscriber")
-        .map(|c| (c["service"].as_str().unwrap().to_string(), c["args"][0].as_str().unwrap_or_default().to_string()))
+        .map(|c| {
+            (
+                c["service"].as_str().unwrap().to_string(),
+                c["args"][0].as_str().unwrap_or_default().to_string(),
+            )
+        })
         .collect();
     for want in [
         ("ALMemory", "WordRecognized"),
@@ -772,11 +1092,22 @@ fn naoqi_restarts_mid_game_and_the_shim_reconnects() {
         ("ALGazeAnalysis", "sar_shim"),
         ("ALFaceCharacteristics", "sar_shim"),
     ] {
-        assert!(subscribed.contains(&(want.0.to_string(), want.1.to_string())), "not re-subscribed: {want:?}\n{}", r.logs());
+        assert!(
+            subscribed.contains(&(want.0.to_string(), want.1.to_string())),
+            "not re-subscribed: {want:?}\n{}",
+            r.logs()
+        );
     }
-    assert!(calls.iter().any(|c| c["method"] == "say"), "the game went on with the new NAOqi");
+    assert!(
+        calls.iter().any(|c| c["method"] == "say"),
+        "the game went on with the new NAOqi"
+    );
     let shim = r.read("shim1.log");
-    assert!(shim.contains("NAOqi connection lost") && shim.matches("connected to NAOqi").count() >= 2, "{}", r.logs());
+    assert!(
+        shim.contains("NAOqi connection lost") && shim.matches("connected to NAOqi").count() >= 2,
+        "{}",
+        r.logs()
+    );
     // Heartbeats went on meanwhile: the daemon never lost the robot.
     assert!(!r.daemon_log().contains("robot lost:"), "{}", r.logs());
     assert_eq!(read_json(&r.tmp.path("summary.json"))["robot_lost"], 0);
@@ -788,9 +1119,19 @@ fn naoqi_restarts_mid_game_and_the_shim_reconnects() {
 fn a_restarted_shim_is_noticed_and_the_game_resumes() {
     python();
     let mut r = Robot::start("qshim", "introvert", 41);
-    assert!(wait_for(Duration::from_secs(60), || r.questions().len() >= 2), "no questions:\n{}", r.logs());
+    assert!(
+        wait_for(Duration::from_secs(60), || r.questions().len() >= 2),
+        "no questions:\n{}",
+        r.logs()
+    );
     Robot::kill(&mut r.shim);
-    assert!(wait_for(Duration::from_secs(10), || r.daemon_log().contains("robot lost: no message")), "{}", r.logs());
+    assert!(
+        wait_for(Duration::from_secs(10), || r
+            .daemon_log()
+            .contains("robot lost: no message")),
+        "{}",
+        r.logs()
+    );
     // The new shim goes through NAOqi 2.9's authenticator path (the fake
     // Pepper accepts any client); the password from the environment.
     r.start_shim(&[("SAR_NAOQI_USER", "nao"), ("SAR_NAOQI_PASSWORD", "secret")]);
@@ -798,11 +1139,25 @@ fn a_restarted_shim_is_noticed_and_the_game_resumes() {
     assert_complete(&r, "introvert");
     let log = r.daemon_log();
     assert!(log.matches("robot connected").count() >= 2, "{}", r.logs());
-    assert!(r.read("shim2.log").contains("connected to NAOqi"), "{}", r.logs());
+    assert!(
+        r.read("shim2.log").contains("connected to NAOqi"),
+        "{}",
+        r.logs()
+    );
     // The robot said it was back (the `resumed` stage) before going on.
     let p = Personality::load("introvert");
-    let resumed: BTreeSet<String> = ["it", "en"].iter().flat_map(|l| strings(&p.toml["stages"]["resumed"][*l])).map(|s| s.trim().to_string()).collect();
-    assert!(says(&r.calls(1)).iter().any(|s| resumed.contains(s.text.trim())), "no `resumed` phrase said:\n{}", r.logs());
+    let resumed: BTreeSet<String> = ["it", "en"]
+        .iter()
+        .flat_map(|l| strings(&p.toml["stages"]["resumed"][*l]))
+        .map(|s| s.trim().to_string())
+        .collect();
+    assert!(
+        says(&r.calls(1))
+            .iter()
+            .any(|s| resumed.contains(s.text.trim())),
+        "no `resumed` phrase said:\n{}",
+        r.logs()
+    );
     r.stop_shim();
     r.stop_fake();
 }

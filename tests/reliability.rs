@@ -53,8 +53,24 @@ struct Len {
     soak_sessions: u64,
 }
 
-const SHORT: Len = Len { full: false, flood_s: 10.0, shim_kills: 8, qtable_swaps: 200, daemon_kills: 6, daemon_terms: 3, soak_sessions: 100 };
-const FULL: Len = Len { full: true, flood_s: 60.0, shim_kills: 20, qtable_swaps: 1000, daemon_kills: 10, daemon_terms: 5, soak_sessions: 1000 };
+const SHORT: Len = Len {
+    full: false,
+    flood_s: 10.0,
+    shim_kills: 8,
+    qtable_swaps: 200,
+    daemon_kills: 6,
+    daemon_terms: 3,
+    soak_sessions: 100,
+};
+const FULL: Len = Len {
+    full: true,
+    flood_s: 60.0,
+    shim_kills: 20,
+    qtable_swaps: 1000,
+    daemon_kills: 10,
+    daemon_terms: 5,
+    soak_sessions: 1000,
+};
 
 /// Events per second of the flood.
 const FLOOD_RATE: u64 = 50_000;
@@ -117,10 +133,24 @@ fn row_line(r: &Row) -> String {
 }
 
 fn table(rows: &[Row], title: &str) -> String {
-    let mut s = format!("\n== sar-adapt reliability figures ({title}, sar-adapt {}) ==\n", sar_adapt::VERSION);
+    let mut s = format!(
+        "\n== sar-adapt reliability figures ({title}, sar-adapt {}) ==\n",
+        sar_adapt::VERSION
+    );
     s += &format!(
         "{:<22} {:>7} {:>9} {:>7} {:>8} {:>6} {:>6} {:>9} {:>8} {:>8} {:>6}  {}\n",
-        "scenario", "time s", "inputs", "faults", "sessions", "lost", "panics", "peak MB", "p99 ms", "max ms", "missed", "notes"
+        "scenario",
+        "time s",
+        "inputs",
+        "faults",
+        "sessions",
+        "lost",
+        "panics",
+        "peak MB",
+        "p99 ms",
+        "max ms",
+        "missed",
+        "notes"
     );
     let mut total = Fig::default();
     for r in rows {
@@ -137,7 +167,12 @@ fn table(rows: &[Row], title: &str) -> String {
         total.missed_ticks += r.fig.missed_ticks;
     }
     let secs = rows.iter().map(|r| r.secs).sum();
-    s += &row_line(&Row { name: "TOTAL (worst)", secs, fig: total, note: String::new() });
+    s += &row_line(&Row {
+        name: "TOTAL (worst)",
+        secs,
+        fig: total,
+        note: String::new(),
+    });
     s.push('\n');
     s
 }
@@ -173,7 +208,10 @@ fn short(f: impl FnOnce(&Len) -> Row) {
 // ---------------------------------------------------------------- helpers
 
 fn wall() -> f64 {
-    SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_secs_f64()).unwrap_or(0.0)
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_secs_f64())
+        .unwrap_or(0.0)
 }
 
 /// A config file: every test writes the sections it needs.
@@ -189,7 +227,10 @@ fn panics(dir: &Path) -> u64 {
     for e in std::fs::read_dir(dir).into_iter().flatten().flatten() {
         let p = e.path();
         if p.extension().is_some_and(|x| x == "log" || x == "out") {
-            n += std::fs::read_to_string(&p).unwrap_or_default().matches("panicked at").count() as u64;
+            n += std::fs::read_to_string(&p)
+                .unwrap_or_default()
+                .matches("panicked at")
+                .count() as u64;
         }
     }
     n
@@ -197,7 +238,13 @@ fn panics(dir: &Path) -> u64 {
 
 fn logs(dir: &Path) -> String {
     let mut s = String::new();
-    let mut v: Vec<PathBuf> = std::fs::read_dir(dir).into_iter().flatten().flatten().map(|e| e.path()).filter(|p| p.extension().is_some_and(|x| x == "log")).collect();
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+        .into_iter()
+        .flatten()
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|x| x == "log"))
+        .collect();
     v.sort();
     for p in v {
         let text = std::fs::read_to_string(&p).unwrap_or_default();
@@ -225,7 +272,10 @@ fn u(v: &serde_json::Value, k: &str) -> u64 {
 }
 
 fn jitter(v: &serde_json::Value) -> (f64, f64) {
-    (v["jitter"]["p99_ms"].as_f64().unwrap_or(f64::NAN), v["jitter"]["max_ms"].as_f64().unwrap_or(f64::NAN))
+    (
+        v["jitter"]["p99_ms"].as_f64().unwrap_or(f64::NAN),
+        v["jitter"]["max_ms"].as_f64().unwrap_or(f64::NAN),
+    )
 }
 
 /// Stops the daemon with SIGTERM; the exit status and how long it took.
@@ -243,13 +293,28 @@ fn kill(c: &mut Child) {
 
 /// Session files in a directory, oldest first.
 fn session_files(dir: &Path) -> Vec<PathBuf> {
-    let mut v: Vec<PathBuf> = std::fs::read_dir(dir).into_iter().flatten().flatten().map(|e| e.path()).filter(|p| p.extension().is_some_and(|x| x == "jsonl")).collect();
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+        .into_iter()
+        .flatten()
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|x| x == "jsonl"))
+        .collect();
     v.sort();
     v
 }
 
 fn question_indices(f: &SessionFile) -> Vec<usize> {
-    f.records.iter().filter_map(|r| if let Record::Question { index, .. } = r { Some(*index) } else { None }).collect()
+    f.records
+        .iter()
+        .filter_map(|r| {
+            if let Record::Question { index, .. } = r {
+                Some(*index)
+            } else {
+                None
+            }
+        })
+        .collect()
 }
 
 /// Records missing from a session file that was written without faults
@@ -280,12 +345,24 @@ fn read_back(p: &Path) -> (SessionFile, bool) {
     for (i, l) in lines.iter().enumerate() {
         let ok = l.ends_with('\n') && serde_json::from_str::<Record>(l.trim_end()).is_ok();
         if !ok {
-            assert_eq!(i + 1, lines.len(), "{}: line {} of {} is damaged and is not the last: {l:?}", p.display(), i + 1, lines.len());
+            assert_eq!(
+                i + 1,
+                lines.len(),
+                "{}: line {} of {} is damaged and is not the last: {l:?}",
+                p.display(),
+                i + 1,
+                lines.len()
+            );
             torn = true;
         }
     }
     let f = session::read(p).unwrap();
-    assert!(f.bad_lines <= 1, "{}: {} bad lines", p.display(), f.bad_lines);
+    assert!(
+        f.bad_lines <= 1,
+        "{}: {} bad lines",
+        p.display(),
+        f.bad_lines
+    );
     (f, torn)
 }
 
@@ -293,10 +370,22 @@ fn read_back(p: &Path) -> (SessionFile, bool) {
 fn stats_lines(log: &str) -> Vec<(u64, f64, f64)> {
     let mut v = Vec::new();
     for l in log.lines() {
-        let Some(rest) = l.split("loop: ").nth(1) else { continue };
-        let num = |after: &str| -> Option<f64> { rest.split(after).nth(1)?.split_whitespace().next()?.trim_end_matches(',').parse().ok() };
+        let Some(rest) = l.split("loop: ").nth(1) else {
+            continue;
+        };
+        let num = |after: &str| -> Option<f64> {
+            rest.split(after)
+                .nth(1)?
+                .split_whitespace()
+                .next()?
+                .trim_end_matches(',')
+                .parse()
+                .ok()
+        };
         let ticks = rest.split_whitespace().next().and_then(|t| t.parse().ok());
-        if let (Some(t), Some(p99), Some(max)) = (ticks, num("jitter p50 ").and(num(" p99 ")), num(" max ")) {
+        if let (Some(t), Some(p99), Some(max)) =
+            (ticks, num("jitter p50 ").and(num(" p99 ")), num(" max "))
+        {
             v.push((t, p99, max));
         }
     }
@@ -317,7 +406,11 @@ fn median(v: &mut [f64]) -> f64 {
 fn always(action: Action, seed: u64) -> QTable {
     let mut h = sar_adapt::train::TrainConfig::default().hyperparameters();
     h.seed = seed;
-    let prov = Provenance { user_model: "healthy".into(), hyperparameters: h, sar_adapt_version: sar_adapt::VERSION.into() };
+    let prov = Provenance {
+        user_model: "healthy".into(),
+        hyperparameters: h,
+        sar_adapt_version: sar_adapt::VERSION.into(),
+    };
     let mut v = vec![0.0f32; State::COUNT * 3];
     for s in 0..State::COUNT {
         v[s * 3 + action.index()] = 1.0;
@@ -352,11 +445,26 @@ struct Mount(PathBuf);
 impl Mount {
     fn tmpfs(dir: &Path, size: &str) -> Option<Mount> {
         std::fs::create_dir_all(dir).ok()?;
-        let ok = Command::new("mount").args(["-t", "tmpfs", "-o", &format!("size={size},mode=0700"), "tmpfs"]).arg(dir).status().ok()?.success();
+        let ok = Command::new("mount")
+            .args([
+                "-t",
+                "tmpfs",
+                "-o",
+                &format!("size={size},mode=0700"),
+                "tmpfs",
+            ])
+            .arg(dir)
+            .status()
+            .ok()?
+            .success();
         ok.then(|| Mount(dir.to_path_buf()))
     }
     fn remount(&self, opt: &str) {
-        let st = Command::new("mount").args(["-o", &format!("remount,{opt}")]).arg(&self.0).status().unwrap();
+        let st = Command::new("mount")
+            .args(["-o", &format!("remount,{opt}")])
+            .arg(&self.0)
+            .status()
+            .unwrap();
         assert!(st.success(), "remount {opt} {}", self.0.display());
     }
 }
@@ -392,18 +500,31 @@ struct FloodStats {
 /// garbage mixed in (about one in ten).
 fn flood_frames(seed: u64) -> Vec<(Vec<u8>, bool)> {
     let mut rng = Rng::seeded(seed);
-    let ev = |key: &str, value: rmpv::Value| wire::encode(&ShimMessage::Event { key: key.into(), value, ts: 1.7e9 });
+    let ev = |key: &str, value: rmpv::Value| {
+        wire::encode(&ShimMessage::Event {
+            key: key.into(),
+            value,
+            ts: 1.7e9,
+        })
+    };
     let p = |leaf: &str| format!("PeoplePerception/Person/4242/{leaf}");
     let mut out = Vec::new();
     for i in 0..4000u64 {
         if i % 10 == 9 {
             let g: Vec<u8> = match i % 7 {
-                0 => (0..1 + rng.below(200)).map(|_| rng.next_u64() as u8).collect(),
+                0 => (0..1 + rng.below(200))
+                    .map(|_| rng.next_u64() as u8)
+                    .collect(),
                 1 => vec![0xc1; 8],
                 2 => Vec::new(),
                 3 => {
                     let mut b = Vec::new();
-                    let m = rmpv::Value::Map(vec![("type".into(), "event".into()), ("key".into(), p("GazeDirection").into()), ("value".into(), 1.into()), ("ts".into(), f64::NAN.into())]);
+                    let m = rmpv::Value::Map(vec![
+                        ("type".into(), "event".into()),
+                        ("key".into(), p("GazeDirection").into()),
+                        ("value".into(), 1.into()),
+                        ("ts".into(), f64::NAN.into()),
+                    ]);
                     rmpv::encode::write_value(&mut b, &m).unwrap();
                     b
                 }
@@ -421,10 +542,16 @@ fn flood_frames(seed: u64) -> Vec<(Vec<u8>, bool)> {
         let yaw = rng.normal(0.0, 0.2);
         let pitch = rng.normal(0.0, 0.2);
         let f = match i % 4 {
-            0 => ev(&p("GazeDirection"), rmpv::Value::Array(vec![yaw.into(), pitch.into()])),
+            0 => ev(
+                &p("GazeDirection"),
+                rmpv::Value::Array(vec![yaw.into(), pitch.into()]),
+            ),
             1 => ev(&p("IsLookingAtRobot"), 1.into()),
             2 => ev(&p("LookingAtRobotScore"), rng.f64().into()),
-            _ => ev(&p("SmileProperties"), rmpv::Value::Array(vec![rng.f64().into(), 0.9.into()])),
+            _ => ev(
+                &p("SmileProperties"),
+                rmpv::Value::Array(vec![rng.f64().into(), 0.9.into()]),
+            ),
         };
         out.push((f, false));
     }
@@ -433,7 +560,10 @@ fn flood_frames(seed: u64) -> Vec<(Vec<u8>, bool)> {
 
 fn flood_sender(endpoint: String, rate: u64, dur: Duration, seed: u64) -> FloodStats {
     let frames = flood_frames(seed);
-    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
     rt.block_on(async move {
         use zeromq::{Socket, SocketSend};
         let mut push = zeromq::PushSocket::new();
@@ -457,7 +587,11 @@ fn flood_sender(endpoint: String, rate: u64, dur: Duration, seed: u64) -> FloodS
         }
         let secs = t0.elapsed().as_secs_f64();
         tokio::time::sleep(Duration::from_millis(200)).await;
-        FloodStats { sent, garbage, secs }
+        FloodStats {
+            sent,
+            garbage,
+            secs,
+        }
     })
 }
 
@@ -468,7 +602,13 @@ fn flood(len: &Len) -> Row {
     let started = Instant::now();
     let pid = rig.daemon.id();
     let mut sim = spawn_sim(&rig.tmp, "sim", "healthy", 50.0, 7, None, false);
-    assert!(wait_for(Duration::from_secs(15), || rig.log().contains("session record")), "no session started: {}", logs(&rig.tmp.0));
+    assert!(
+        wait_for(Duration::from_secs(15), || rig
+            .log()
+            .contains("session record")),
+        "no session started: {}",
+        logs(&rig.tmp.0)
+    );
     let flood_from = wall();
     let dur = Duration::from_secs_f64(len.flood_s);
     let ep = rig.events();
@@ -504,35 +644,78 @@ fn flood(len: &Len) -> Row {
     eprintln!("burst: {burst_sent} in 2 s = {burst_rate:.0}/s");
     // The game goes on after the flood too.
     let n_before = completed(&rig.sessions_dir());
-    assert!(wait_for(Duration::from_secs(20), || completed(&rig.sessions_dir()) > n_before), "no session completed after the flood: {}", logs(&rig.tmp.0));
+    assert!(
+        wait_for(Duration::from_secs(20), || completed(&rig.sessions_dir())
+            > n_before),
+        "no session completed after the flood: {}",
+        logs(&rig.tmp.0)
+    );
     let hwm = proc_status_kb(pid, "VmHWM").unwrap_or(0);
     let ran = started.elapsed().as_secs_f64();
     let (status, _) = term(&mut rig.daemon);
     kill(&mut sim);
-    assert!(status.is_some_and(|s| s.success()), "daemon exit {status:?}: {}", logs(&rig.tmp.0));
+    assert!(
+        status.is_some_and(|s| s.success()),
+        "daemon exit {status:?}: {}",
+        logs(&rig.tmp.0)
+    );
     let s = read_json(&rig.summary());
     let log = rig.log();
 
     let rate = fs.sent as f64 / fs.secs;
-    eprintln!("flood: sent {} ({} garbage) in {:.1} s = {:.0}/s; summary {}", fs.sent, fs.garbage, fs.secs, rate, brief(&s));
-    assert!(rate >= 0.9 * FLOOD_RATE as f64, "the flood reached only {rate:.0} events/s");
+    eprintln!(
+        "flood: sent {} ({} garbage) in {:.1} s = {:.0}/s; summary {}",
+        fs.sent,
+        fs.garbage,
+        fs.secs,
+        rate,
+        brief(&s)
+    );
+    assert!(
+        rate >= 0.9 * FLOOD_RATE as f64,
+        "the flood reached only {rate:.0} events/s"
+    );
     // Everything sent arrived and was either handled or counted.
     let received = u(&s, "messages");
-    assert!(received >= fs.sent + burst_sent, "daemon received {received} < {} sent", fs.sent + burst_sent);
-    assert!(u(&s, "bad_messages") + u(&s, "events_rejected") >= (fs.garbage + burst_garbage) * 9 / 10, "garbage not counted: {s}");
+    assert!(
+        received >= fs.sent + burst_sent,
+        "daemon received {received} < {} sent",
+        fs.sent + burst_sent
+    );
+    assert!(
+        u(&s, "bad_messages") + u(&s, "events_rejected") >= (fs.garbage + burst_garbage) * 9 / 10,
+        "garbage not counted: {s}"
+    );
     // Memory: bounded and flat.
     let max = samples.iter().map(|x| x.1).max().unwrap_or(0);
-    let settled: Vec<u64> = samples.iter().filter(|x| x.0 >= 3.0 && x.0 <= len.flood_s).map(|x| x.1).collect();
-    let growth = settled.iter().max().unwrap_or(&0).saturating_sub(*settled.first().unwrap_or(&0));
+    let settled: Vec<u64> = samples
+        .iter()
+        .filter(|x| x.0 >= 3.0 && x.0 <= len.flood_s)
+        .map(|x| x.1)
+        .collect();
+    let growth = settled
+        .iter()
+        .max()
+        .unwrap_or(&0)
+        .saturating_sub(*settled.first().unwrap_or(&0));
     eprintln!("flood: RSS max {max} kB, growth after 3 s {growth} kB, VmHWM {hwm} kB");
     assert!(max < 40 * 1024, "RSS {max} kB during the flood");
-    assert!(growth < 1024, "RSS grew {growth} kB after the first 3 s of the flood: {samples:?}");
+    assert!(
+        growth < 1024,
+        "RSS grew {growth} kB after the first 3 s of the flood: {samples:?}"
+    );
     // Ticks kept their rate, every stats period (1 s) of the flood too.
     let ticks = u(&s, "ticks");
-    assert!(ticks as f64 >= 0.95 * ran * 10.0 - 2.0, "{ticks} ticks in {ran:.1} s at 10 Hz");
+    assert!(
+        ticks as f64 >= 0.95 * ran * 10.0 - 2.0,
+        "{ticks} ticks in {ran:.1} s at 10 Hz"
+    );
     let per: Vec<u64> = stats_lines(&log).iter().map(|x| x.0).collect();
     assert!(per.len() as f64 >= len.flood_s - 1.0, "stats lines {per:?}");
-    assert!(per.iter().skip(1).all(|n| *n >= 9), "ticks per 1-s period: {per:?}");
+    assert!(
+        per.iter().skip(1).all(|n| *n >= 9),
+        "ticks per 1-s period: {per:?}"
+    );
     let (p99, jmax) = jitter(&s);
     let missed = u(&s, "missed_ticks");
     assert!(p99 < 20.0, "jitter p99 {p99} ms");
@@ -542,12 +725,23 @@ fn flood(len: &Len) -> Row {
     let mut lost = 0;
     for p in session_files(&rig.sessions_dir()) {
         let f = session::read(&p).unwrap();
-        let Some(Record::Start { at: a, .. }) = f.records.first() else { panic!("{}: no start", p.display()) };
+        let Some(Record::Start { at: a, .. }) = f.records.first() else {
+            panic!("{}: no start", p.display())
+        };
         let last = f.records.last().unwrap();
         if let Record::End { at: b, reason, .. } = last {
-            assert!(reason == "completed" || reason == "stopped", "{}: {reason}", p.display());
+            assert!(
+                reason == "completed" || reason == "stopped",
+                "{}: {reason}",
+                p.display()
+            );
             if reason == "completed" {
-                assert_eq!(question_indices(&f), (0..8).collect::<Vec<_>>(), "{}", p.display());
+                assert_eq!(
+                    question_indices(&f),
+                    (0..8).collect::<Vec<_>>(),
+                    "{}",
+                    p.display()
+                );
                 if *a >= flood_from && *b <= flood_to {
                     inside += 1;
                 }
@@ -555,7 +749,10 @@ fn flood(len: &Len) -> Row {
         }
         lost += lost_records(&f, false);
     }
-    assert!(inside >= 1 || len.flood_s < 5.0, "no whole session inside the flood");
+    assert!(
+        inside >= 1 || len.flood_s < 5.0,
+        "no whole session inside the flood"
+    );
     assert_eq!(lost, 0);
     let p = panics(&rig.tmp.0);
     assert_eq!(p, 0);
@@ -585,34 +782,74 @@ fn shim_restarts(len: &Len) -> Row {
     let pid = rig.daemon.id();
     let mut rng = Rng::seeded(2024);
     let mut sim = spawn_sim(&rig.tmp, "sim0", "healthy", scale, 100, None, false);
-    assert!(wait_for(Duration::from_secs(15), || rig.log().contains("session record")), "{}", logs(&rig.tmp.0));
+    assert!(
+        wait_for(Duration::from_secs(15), || rig
+            .log()
+            .contains("session record")),
+        "{}",
+        logs(&rig.tmp.0)
+    );
     let mut during_game = 0;
     let mut notice = Vec::new();
     for i in 1..=len.shim_kills {
         std::thread::sleep(Duration::from_secs_f64(0.3 + 0.7 * rng.f64()));
         let lost_before = rig.log().matches("robot lost: no message").count();
         let connected_before = rig.log().matches("robot connected").count();
-        let in_game = !rig.session_files().first().and_then(|f| session::read(f).ok()).is_some_and(|f| f.complete);
+        let in_game = !rig
+            .session_files()
+            .first()
+            .and_then(|f| session::read(f).ok())
+            .is_some_and(|f| f.complete);
         let k = Instant::now();
         kill(&mut sim);
-        let noticed = wait_for(Duration::from_secs(3), || rig.log().matches("robot lost: no message").count() > lost_before);
+        let noticed = wait_for(Duration::from_secs(3), || {
+            rig.log().matches("robot lost: no message").count() > lost_before
+        });
         let took = k.elapsed().as_secs_f64();
-        assert!(noticed && took <= 2.0, "kill {i}: loss noticed {noticed} after {took:.2} s: {}", logs(&rig.tmp.0));
+        assert!(
+            noticed && took <= 2.0,
+            "kill {i}: loss noticed {noticed} after {took:.2} s: {}",
+            logs(&rig.tmp.0)
+        );
         notice.push(took);
         during_game += in_game as u32;
-        sim = spawn_sim(&rig.tmp, &format!("sim{i}"), "healthy", scale, 100 + i as u64, None, false);
-        assert!(wait_for(Duration::from_secs(10), || rig.log().matches("robot connected").count() > connected_before), "kill {i}: not reconnected: {}", logs(&rig.tmp.0));
+        sim = spawn_sim(
+            &rig.tmp,
+            &format!("sim{i}"),
+            "healthy",
+            scale,
+            100 + i as u64,
+            None,
+            false,
+        );
+        assert!(
+            wait_for(Duration::from_secs(10), || rig
+                .log()
+                .matches("robot connected")
+                .count()
+                > connected_before),
+            "kill {i}: not reconnected: {}",
+            logs(&rig.tmp.0)
+        );
     }
     // The game finishes by itself.
     assert!(
-        wait_for(Duration::from_secs(90), || rig.session_files().first().and_then(|f| session::read(f).ok()).is_some_and(|f| f.complete)),
+        wait_for(Duration::from_secs(90), || rig
+            .session_files()
+            .first()
+            .and_then(|f| session::read(f).ok())
+            .is_some_and(|f| f.complete)),
         "the game did not end: {}",
         logs(&rig.tmp.0)
     );
     let hwm = proc_status_kb(pid, "VmHWM").unwrap_or(0);
     let (status, took) = term(&mut rig.daemon);
     kill(&mut sim);
-    assert!(status.is_some_and(|s| s.success()) && took < Duration::from_secs(2), "exit {status:?} after {took:?}: {}", logs(&rig.tmp.0));
+    assert!(
+        status.is_some_and(|s| s.success()) && took < Duration::from_secs(2),
+        "exit {status:?} after {took:?}: {}",
+        logs(&rig.tmp.0)
+    );
     let files = rig.session_files();
     assert_eq!(files.len(), 1, "one game");
     let f = session::read(&files[0]).unwrap();
@@ -623,11 +860,18 @@ fn shim_restarts(len: &Len) -> Row {
         Some(Record::End { reason, .. }) => reason.clone(),
         r => panic!("last record {r:?}"),
     };
-    assert!(reason == "completed" || reason == "robot_lost", "ended {reason}");
+    assert!(
+        reason == "completed" || reason == "robot_lost",
+        "ended {reason}"
+    );
     if reason == "completed" {
         assert_eq!(question_indices(&f), (0..8).collect::<Vec<_>>());
     }
-    assert!(during_game * 4 >= len.shim_kills * 3, "only {during_game} of {} kills landed during the game", len.shim_kills);
+    assert!(
+        during_game * 4 >= len.shim_kills * 3,
+        "only {during_game} of {} kills landed during the game",
+        len.shim_kills
+    );
     let s = read_json(&rig.summary());
     assert_eq!(u(&s, "robot_lost"), len.shim_kills as u64, "{s}");
     let p = panics(&rig.tmp.0);
@@ -637,8 +881,20 @@ fn shim_restarts(len: &Len) -> Row {
     Row {
         name: "shim SIGKILL+restart",
         secs: t.elapsed().as_secs_f64(),
-        fig: Fig { inputs: 0, faults: len.shim_kills as u64, sessions: 1, records_lost: lost, panics: p, peak_rss_kb: hwm, jitter_p99_ms: p99, jitter_max_ms: jmax, missed_ticks: u(&s, "missed_ticks") },
-        note: format!("{during_game} kills in the game, noticed within {worst:.2} s (worst), game {reason}"),
+        fig: Fig {
+            inputs: 0,
+            faults: len.shim_kills as u64,
+            sessions: 1,
+            records_lost: lost,
+            panics: p,
+            peak_rss_kb: hwm,
+            jitter_p99_ms: p99,
+            jitter_max_ms: jmax,
+            missed_ticks: u(&s, "missed_ticks"),
+        },
+        note: format!(
+            "{during_game} kills in the game, noticed within {worst:.2} s (worst), game {reason}"
+        ),
     }
 }
 
@@ -660,14 +916,25 @@ struct FakeShim {
 /// A shim written from `src/wire.rs` alone: hello, heartbeats every 0.25 s,
 /// a reply to every command except those `never` picks, "yes" to the ready
 /// question and the first vocabulary word to every question.
-async fn fake_shim(events: String, commands: String, limit: Duration, never: fn(&DaemonMessage) -> bool) -> FakeShim {
+async fn fake_shim(
+    events: String,
+    commands: String,
+    limit: Duration,
+    never: fn(&DaemonMessage) -> bool,
+) -> FakeShim {
     use zeromq::{Socket, SocketRecv, SocketSend};
     let mut push = zeromq::PushSocket::new();
     push.connect(&events).await.unwrap();
     let mut pull = zeromq::PullSocket::new();
     pull.connect(&commands).await.unwrap();
     let send = |m: ShimMessage| zeromq::ZmqMessage::from(wire::encode(&m));
-    push.send(send(ShimMessage::Hello { protocol: wire::PROTOCOL_VERSION, software: "fake shim".into(), capabilities: vec![] })).await.unwrap();
+    push.send(send(ShimMessage::Hello {
+        protocol: wire::PROTOCOL_VERSION,
+        software: "fake shim".into(),
+        capabilities: vec![],
+    }))
+    .await
+    .unwrap();
     let t0 = Instant::now();
     let mut out = FakeShim::default();
     let mut vocabulary: Vec<String> = Vec::new();
@@ -730,13 +997,34 @@ fn never_replied(cmd: &DaemonMessage) -> bool {
 
 fn hung_calls(_len: &Len) -> Row {
     let t = Instant::now();
-    let cfg = config("stats_interval_s = 1", "heartbeat_s = 0.25\nshim_timeout_s = 1.5", QUICK_SESSIONS, "command_timeout_s = 2");
+    let cfg = config(
+        "stats_interval_s = 1",
+        "heartbeat_s = 0.25\nshim_timeout_s = 1.5",
+        QUICK_SESSIONS,
+        "command_timeout_s = 2",
+    );
     // command_timeout_s 2 at time scale 4: 0.5 s real.
-    let mut rig = daemon_with("hang", &cfg, &["--time-scale", "4", "--sessions", "1", "--seed", "3", "--language", "en"]);
+    let mut rig = daemon_with(
+        "hang",
+        &cfg,
+        &[
+            "--time-scale",
+            "4",
+            "--sessions",
+            "1",
+            "--seed",
+            "3",
+            "--language",
+            "en",
+        ],
+    );
     let pid = rig.daemon.id();
     let (ev, cmd) = (rig.events(), rig.commands());
     let shim = std::thread::spawn(move || {
-        let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap();
         rt.block_on(fake_shim(ev, cmd, Duration::from_secs(60), never_replied))
     });
     let mut hwm = 0;
@@ -746,9 +1034,19 @@ fn hung_calls(_len: &Len) -> Row {
     }
     let status = wait_exit(&mut rig.daemon, Duration::from_secs(60));
     let fake = shim.join().unwrap();
-    assert!(status.is_some_and(|s| s.success()), "{status:?}: {}", logs(&rig.tmp.0));
+    assert!(
+        status.is_some_and(|s| s.success()),
+        "{status:?}: {}",
+        logs(&rig.tmp.0)
+    );
     let s = read_json(&rig.summary());
-    eprintln!("hung calls: {} commands, {} unanswered, {} daemon heartbeats\n{}", fake.commands, fake.unanswered, fake.daemon_heartbeats.len(), brief(&s));
+    eprintln!(
+        "hung calls: {} commands, {} unanswered, {} daemon heartbeats\n{}",
+        fake.commands,
+        fake.unanswered,
+        fake.daemon_heartbeats.len(),
+        brief(&s)
+    );
     let f = session::read(&rig.session_files()[0]).unwrap();
     assert!(f.complete, "{:?}", f.records);
     assert!(matches!(f.records.last(), Some(Record::End { reason, .. }) if reason == "completed"));
@@ -756,11 +1054,23 @@ fn hung_calls(_len: &Len) -> Row {
     // Every feedback utterance timed out, and the game moved on.
     assert!(u(&s, "command_timeouts") >= 8, "{s}");
     assert!(fake.unanswered >= 8);
-    assert_eq!(u(&s, "robot_lost"), 0, "the heartbeats kept the link up: {s}");
+    assert_eq!(
+        u(&s, "robot_lost"),
+        0,
+        "the heartbeats kept the link up: {s}"
+    );
     // The loop went on: heartbeats at their period the whole time, no missed tick.
-    let gaps: Vec<f64> = fake.daemon_heartbeats.windows(2).map(|w| w[1] - w[0]).collect();
+    let gaps: Vec<f64> = fake
+        .daemon_heartbeats
+        .windows(2)
+        .map(|w| w[1] - w[0])
+        .collect();
     let worst = gaps.iter().copied().fold(0.0, f64::max);
-    assert!(gaps.len() >= 10 && worst < 0.6, "daemon heartbeat gaps: worst {worst:.3} s of {}", gaps.len());
+    assert!(
+        gaps.len() >= 10 && worst < 0.6,
+        "daemon heartbeat gaps: worst {worst:.3} s of {}",
+        gaps.len()
+    );
     let missed = u(&s, "missed_ticks");
     assert!(missed <= 1, "{s}");
     let (p99, jmax) = jitter(&s);
@@ -769,8 +1079,22 @@ fn hung_calls(_len: &Len) -> Row {
     Row {
         name: "robot call never replies",
         secs: t.elapsed().as_secs_f64(),
-        fig: Fig { inputs: fake.commands, faults: fake.unanswered, sessions: 1, records_lost: lost_records(&f, true), panics: p, peak_rss_kb: hwm, jitter_p99_ms: p99, jitter_max_ms: jmax, missed_ticks: missed },
-        note: format!("{} commands unanswered, {} timeouts, heartbeat gap <= {worst:.2} s", fake.unanswered, u(&s, "command_timeouts")),
+        fig: Fig {
+            inputs: fake.commands,
+            faults: fake.unanswered,
+            sessions: 1,
+            records_lost: lost_records(&f, true),
+            panics: p,
+            peak_rss_kb: hwm,
+            jitter_p99_ms: p99,
+            jitter_max_ms: jmax,
+            missed_ticks: missed,
+        },
+        note: format!(
+            "{} commands unanswered, {} timeouts, heartbeat gap <= {worst:.2} s",
+            fake.unanswered,
+            u(&s, "command_timeouts")
+        ),
     }
 }
 
@@ -790,7 +1114,10 @@ fn games(tmp: &Tmp) -> (usize, usize) {
 }
 
 fn completed(dir: &Path) -> usize {
-    session_files(dir).iter().filter(|p| session::read(p).is_ok_and(|f| f.complete)).count()
+    session_files(dir)
+        .iter()
+        .filter(|p| session::read(p).is_ok_and(|f| f.complete))
+        .count()
 }
 
 fn state_faults(_len: &Len) -> Row {
@@ -819,15 +1146,31 @@ fn state_faults(_len: &Len) -> Row {
         std::fs::write(&old, "{\"type\":\"start\"}\n").unwrap();
         let before = sha(&old);
         m.remount("ro");
-        let mut d = spawn_daemon(&tmp, &cfg, &["--time-scale", "100", "--seed", "1"], "daemon.log");
+        let mut d = spawn_daemon(
+            &tmp,
+            &cfg,
+            &["--time-scale", "100", "--seed", "1"],
+            "daemon.log",
+        );
         let mut sim = spawn_sim(&tmp, "sim", "healthy", 100.0, 1, Some(1), true);
         let st = wait_exit(&mut sim, Duration::from_secs(60));
         hwm = hwm.max(proc_status_kb(d.id(), "VmHWM").unwrap_or(0));
-        wait_for(Duration::from_secs(5), || std::fs::read_to_string(tmp.path("daemon.log")).unwrap_or_default().contains("session ended"));
+        wait_for(Duration::from_secs(5), || {
+            std::fs::read_to_string(tmp.path("daemon.log"))
+                .unwrap_or_default()
+                .contains("session ended")
+        });
         let (dst, _) = term(&mut d);
         let log = std::fs::read_to_string(tmp.path("daemon.log")).unwrap_or_default();
-        assert!(st.is_some_and(|s| s.success()), "the sim did not see its game through on a read-only state directory: {}", logs(&tmp.0));
-        assert!(log.contains("ERROR") && log.contains("Read-only file system"), "no error logged: {log}");
+        assert!(
+            st.is_some_and(|s| s.success()),
+            "the sim did not see its game through on a read-only state directory: {}",
+            logs(&tmp.0)
+        );
+        assert!(
+            log.contains("ERROR") && log.contains("Read-only file system"),
+            "no error logged: {log}"
+        );
         assert!(dst.is_some_and(|s| s.success()), "{}", logs(&tmp.0));
         assert!(log.contains("session ended"), "{log}");
         assert_eq!(sha(&old), before, "a file already written was changed");
@@ -841,11 +1184,24 @@ fn state_faults(_len: &Len) -> Row {
     {
         let tmp = Tmp::new("romid");
         install_qtables(&tmp);
-        let m = if root { Some(Mount::tmpfs(&tmp.path("state"), "1m").expect("mount tmpfs")) } else { None };
-        let mut d = spawn_daemon(&tmp, &cfg, &["--time-scale", "100", "--seed", "2"], "daemon.log");
+        let m = if root {
+            Some(Mount::tmpfs(&tmp.path("state"), "1m").expect("mount tmpfs"))
+        } else {
+            None
+        };
+        let mut d = spawn_daemon(
+            &tmp,
+            &cfg,
+            &["--time-scale", "100", "--seed", "2"],
+            "daemon.log",
+        );
         let dir = tmp.path("state/sessions");
         let mut sim = spawn_sim(&tmp, "sim", "healthy", 100.0, 2, None, true);
-        assert!(wait_for(Duration::from_secs(30), || completed(&dir) >= 1), "{}", logs(&tmp.0));
+        assert!(
+            wait_for(Duration::from_secs(30), || completed(&dir) >= 1),
+            "{}",
+            logs(&tmp.0)
+        );
         let written = session_files(&dir);
         let before: Vec<Vec<u8>> = written.iter().map(|p| sha(p)).collect();
         match &m {
@@ -857,10 +1213,21 @@ fn state_faults(_len: &Len) -> Row {
         }
         let (g0, c0) = games(&tmp);
         // Two whole games while read-only: the robot plays them.
-        assert!(wait_for(Duration::from_secs(30), || games(&tmp).0 >= g0 + 2), "no game while read-only: {}", logs(&tmp.0));
-        assert!(games(&tmp).1 > c0 + 20, "the robot got no commands while read-only");
+        assert!(
+            wait_for(Duration::from_secs(30), || games(&tmp).0 >= g0 + 2),
+            "no game while read-only: {}",
+            logs(&tmp.0)
+        );
+        assert!(
+            games(&tmp).1 > c0 + 20,
+            "the robot got no commands while read-only"
+        );
         let log = std::fs::read_to_string(tmp.path("daemon.log")).unwrap_or_default();
-        assert!(log.contains("cannot create session file") || log.contains("cannot write session record"), "no error logged: {log}");
+        assert!(
+            log.contains("cannot create session file")
+                || log.contains("cannot write session record"),
+            "no error logged: {log}"
+        );
         match &m {
             Some(m) => m.remount("rw"),
             None => {
@@ -869,7 +1236,11 @@ fn state_faults(_len: &Len) -> Row {
             }
         }
         let done = completed(&dir);
-        assert!(wait_for(Duration::from_secs(30), || completed(&dir) > done), "no record after the directory came back: {}", logs(&tmp.0));
+        assert!(
+            wait_for(Duration::from_secs(30), || completed(&dir) > done),
+            "no record after the directory came back: {}",
+            logs(&tmp.0)
+        );
         hwm = hwm.max(proc_status_kb(d.id(), "VmHWM").unwrap_or(0));
         let (dst, _) = term(&mut d);
         kill(&mut sim);
@@ -882,7 +1253,11 @@ fn state_faults(_len: &Len) -> Row {
         }
         sessions += u(&read_json(&tmp.path("summary.json")), "sessions");
         faults += 1;
-        notes.push(if root { "ro mid-run (remount)" } else { "ro mid-run (chmod)" });
+        notes.push(if root {
+            "ro mid-run (remount)"
+        } else {
+            "ro mid-run (chmod)"
+        });
     }
 
     // c) Full mid-session (root: a small tmpfs filled up), then space again.
@@ -890,24 +1265,60 @@ fn state_faults(_len: &Len) -> Row {
         let tmp = Tmp::new("full");
         install_qtables(&tmp);
         let m = Mount::tmpfs(&tmp.path("state"), "256k").expect("mount tmpfs");
-        let mut d = spawn_daemon(&tmp, &cfg, &["--time-scale", "50", "--seed", "3"], "daemon.log");
+        let mut d = spawn_daemon(
+            &tmp,
+            &cfg,
+            &["--time-scale", "50", "--seed", "3"],
+            "daemon.log",
+        );
         let dir = tmp.path("state/sessions");
         let mut sim = spawn_sim(&tmp, "sim", "healthy", 50.0, 3, None, true);
-        assert!(wait_for(Duration::from_secs(60), || completed(&dir) >= 1), "{}", logs(&tmp.0));
+        assert!(
+            wait_for(Duration::from_secs(60), || completed(&dir) >= 1),
+            "{}",
+            logs(&tmp.0)
+        );
         let first = session_files(&dir);
         let before: Vec<Vec<u8>> = first.iter().map(|p| sha(p)).collect();
         // Fill the disk once the next session has written a question.
-        assert!(wait_for(Duration::from_secs(30), || session_files(&dir).iter().filter_map(|p| session::read(p).ok()).any(|f| !f.complete && !question_indices(&f).is_empty())), "{}", logs(&tmp.0));
+        assert!(
+            wait_for(Duration::from_secs(30), || session_files(&dir)
+                .iter()
+                .filter_map(|p| session::read(p).ok())
+                .any(|f| !f.complete && !question_indices(&f).is_empty())),
+            "{}",
+            logs(&tmp.0)
+        );
         let filler = tmp.path("state/filler");
         fill(&filler);
-        let errors = |tmp: &Tmp| std::fs::read_to_string(tmp.path("daemon.log")).unwrap_or_default().matches("cannot write session record").count();
-        assert!(wait_for(Duration::from_secs(30), || errors(&tmp) >= 2), "no write error on a full disk: {}", logs(&tmp.0));
+        let errors = |tmp: &Tmp| {
+            std::fs::read_to_string(tmp.path("daemon.log"))
+                .unwrap_or_default()
+                .matches("cannot write session record")
+                .count()
+        };
+        assert!(
+            wait_for(Duration::from_secs(30), || errors(&tmp) >= 2),
+            "no write error on a full disk: {}",
+            logs(&tmp.0)
+        );
         let (g0, c0) = games(&tmp);
-        assert!(wait_for(Duration::from_secs(30), || games(&tmp).0 > g0), "the game stopped on a full disk: {}", logs(&tmp.0));
-        assert!(games(&tmp).1 > c0, "the robot got no commands on a full disk");
+        assert!(
+            wait_for(Duration::from_secs(30), || games(&tmp).0 > g0),
+            "the game stopped on a full disk: {}",
+            logs(&tmp.0)
+        );
+        assert!(
+            games(&tmp).1 > c0,
+            "the robot got no commands on a full disk"
+        );
         std::fs::remove_file(&filler).unwrap();
         let done = completed(&dir);
-        assert!(wait_for(Duration::from_secs(30), || completed(&dir) > done), "no record after space came back: {}", logs(&tmp.0));
+        assert!(
+            wait_for(Duration::from_secs(30), || completed(&dir) > done),
+            "no record after space came back: {}",
+            logs(&tmp.0)
+        );
         hwm = hwm.max(proc_status_kb(d.id(), "VmHWM").unwrap_or(0));
         let (dst, _) = term(&mut d);
         kill(&mut sim);
@@ -919,7 +1330,11 @@ fn state_faults(_len: &Len) -> Row {
         for p in session_files(&dir) {
             let text = std::fs::read_to_string(&p).unwrap();
             for l in text.lines() {
-                assert!(serde_json::from_str::<Record>(l).is_ok(), "{}: damaged line {l:?}", p.display());
+                assert!(
+                    serde_json::from_str::<Record>(l).is_ok(),
+                    "{}: damaged line {l:?}",
+                    p.display()
+                );
             }
         }
         sessions += u(&read_json(&tmp.path("summary.json")), "sessions");
@@ -932,7 +1347,15 @@ fn state_faults(_len: &Len) -> Row {
     Row {
         name: "state dir ro / full",
         secs: t.elapsed().as_secs_f64(),
-        fig: Fig { inputs: 0, faults, sessions, records_lost: 0, panics: 0, peak_rss_kb: hwm, ..Fig::default() },
+        fig: Fig {
+            inputs: 0,
+            faults,
+            sessions,
+            records_lost: 0,
+            panics: 0,
+            peak_rss_kb: hwm,
+            ..Fig::default()
+        },
         note: notes.join(", ") + "; old files byte-identical",
     }
 }
@@ -955,8 +1378,17 @@ enum Write {
 fn qtable_swaps(len: &Len) -> Row {
     let t = Instant::now();
     let poll = 0.05;
-    let cfg = config(&format!("rate_hz = 20\nqtable_poll_s = {poll}\nstats_interval_s = 1"), "", QUICK_SESSIONS, "");
-    let mut rig = daemon_with("qswaps", &cfg, &["--time-scale", "50", "--seed", "9", "--profile", "healthy"]);
+    let cfg = config(
+        &format!("rate_hz = 20\nqtable_poll_s = {poll}\nstats_interval_s = 1"),
+        "",
+        QUICK_SESSIONS,
+        "",
+    );
+    let mut rig = daemon_with(
+        "qswaps",
+        &cfg,
+        &["--time-scale", "50", "--seed", "9", "--profile", "healthy"],
+    );
     let pid = rig.daemon.id();
     let mut sim = spawn_sim(&rig.tmp, "sim", "healthy", 50.0, 9, None, false);
     let target = rig.qtables().join("healthy.qtable");
@@ -964,13 +1396,22 @@ fn qtable_swaps(len: &Len) -> Row {
     let original = QTable::load(&target).unwrap();
     let mut valid: std::collections::BTreeMap<String, Action> = std::collections::BTreeMap::new();
     let mut rng = Rng::seeded(6);
-    assert!(wait_for(Duration::from_secs(15), || rig.log().contains("session record")), "{}", logs(&rig.tmp.0));
+    assert!(
+        wait_for(Duration::from_secs(15), || rig
+            .log()
+            .contains("session record")),
+        "{}",
+        logs(&rig.tmp.0)
+    );
     // (crc if valid, seconds in place, how written)
     let mut history: Vec<(Option<String>, f64, Write, &'static str)> = Vec::new();
     let mut last_write = Instant::now();
     let mut kinds: std::collections::BTreeMap<&'static str, u64> = Default::default();
     for i in 0..len.qtable_swaps {
-        let base = always(Action::from_index(rng.below(3) as usize).unwrap(), 1000 + i as u64);
+        let base = always(
+            Action::from_index(rng.below(3) as usize).unwrap(),
+            1000 + i as u64,
+        );
         let good = base.to_bytes();
         let (bytes, crc, kind): (Vec<u8>, Option<String>, &'static str) = match rng.below(10) {
             0..=2 => {
@@ -1001,16 +1442,53 @@ fn qtable_swaps(len: &Len) -> Row {
                     1 => schema.actions.reverse(),
                     _ => schema.dimensions.swap(0, 1),
                 }
-                (frame(1, &Payload { schema, provenance: base.provenance.clone(), values: base.values().to_vec() }), None, "schema mismatch")
+                (
+                    frame(
+                        1,
+                        &Payload {
+                            schema,
+                            provenance: base.provenance.clone(),
+                            values: base.values().to_vec(),
+                        },
+                    ),
+                    None,
+                    "schema mismatch",
+                )
             }
             8 => {
                 let mut values = base.values().to_vec();
                 let k = rng.below(values.len() as u32) as usize;
-                values[k] = if rng.chance(0.5) { f32::NAN } else { f32::INFINITY };
-                (frame(1, &Payload { schema: Schema::current(), provenance: base.provenance.clone(), values }), None, "non-finite")
+                values[k] = if rng.chance(0.5) {
+                    f32::NAN
+                } else {
+                    f32::INFINITY
+                };
+                (
+                    frame(
+                        1,
+                        &Payload {
+                            schema: Schema::current(),
+                            provenance: base.provenance.clone(),
+                            values,
+                        },
+                    ),
+                    None,
+                    "non-finite",
+                )
             }
             _ => match rng.below(3) {
-                0 => (frame(2, &Payload { schema: Schema::current(), provenance: base.provenance.clone(), values: base.values().to_vec() }), None, "version 2"),
+                0 => (
+                    frame(
+                        2,
+                        &Payload {
+                            schema: Schema::current(),
+                            provenance: base.provenance.clone(),
+                            values: base.values().to_vec(),
+                        },
+                    ),
+                    None,
+                    "version 2",
+                ),
                 1 => {
                     let mut b = good.clone();
                     b.extend_from_slice(b"junk");
@@ -1034,7 +1512,10 @@ fn qtable_swaps(len: &Len) -> Row {
                 std::fs::write(&target, &bytes).unwrap();
                 if how == Write::KeepMtime {
                     if let Some(m) = old_mtime {
-                        let f = std::fs::OpenOptions::new().write(true).open(&target).unwrap();
+                        let f = std::fs::OpenOptions::new()
+                            .write(true)
+                            .open(&target)
+                            .unwrap();
                         f.set_modified(m).unwrap();
                     }
                 }
@@ -1062,7 +1543,12 @@ fn qtable_swaps(len: &Len) -> Row {
     }
     // Let a session finish after the last swap.
     let n = completed(&rig.sessions_dir());
-    assert!(wait_for(Duration::from_secs(30), || completed(&rig.sessions_dir()) > n), "{}", logs(&rig.tmp.0));
+    assert!(
+        wait_for(Duration::from_secs(30), || completed(&rig.sessions_dir())
+            > n),
+        "{}",
+        logs(&rig.tmp.0)
+    );
     let hwm = proc_status_kb(pid, "VmHWM").unwrap_or(0);
     let (status, _) = term(&mut rig.daemon);
     kill(&mut sim);
@@ -1071,9 +1557,17 @@ fn qtable_swaps(len: &Len) -> Row {
     let s = read_json(&rig.summary());
     let orig = format!("{:08x}", original.checksum());
     // No invalid table was ever used.
-    let loaded: Vec<String> = log.lines().filter(|l| l.contains("loaded new Q-table")).filter_map(|l| l.split("(crc32 ").nth(1)).map(|r| r[..8].to_string()).collect();
+    let loaded: Vec<String> = log
+        .lines()
+        .filter(|l| l.contains("loaded new Q-table"))
+        .filter_map(|l| l.split("(crc32 ").nth(1))
+        .map(|r| r[..8].to_string())
+        .collect();
     for c in &loaded {
-        assert!(valid.contains_key(c), "loaded {c}, not one of the valid tables");
+        assert!(
+            valid.contains_key(c),
+            "loaded {c}, not one of the valid tables"
+        );
     }
     let mut questions = 0;
     let mut lost = 0;
@@ -1081,13 +1575,24 @@ fn qtable_swaps(len: &Len) -> Row {
         let f = session::read(&p).unwrap();
         lost += lost_records(&f, false);
         for r in &f.records {
-            if let Record::Question { qtable_crc32, action, state, .. } = r {
+            if let Record::Question {
+                qtable_crc32,
+                action,
+                state,
+                ..
+            } = r
+            {
                 questions += 1;
                 if *qtable_crc32 == orig {
                     let st = State::from_index(state.index).unwrap();
                     assert_eq!(action, original.greedy(st).label());
                 } else {
-                    let a = valid.get(qtable_crc32).unwrap_or_else(|| panic!("{}: a decision used table {qtable_crc32}, not a valid one", p.display()));
+                    let a = valid.get(qtable_crc32).unwrap_or_else(|| {
+                        panic!(
+                            "{}: a decision used table {qtable_crc32}, not a valid one",
+                            p.display()
+                        )
+                    });
                     assert_eq!(action, a.label(), "decision with {qtable_crc32}");
                 }
             }
@@ -1106,15 +1611,25 @@ fn qtable_swaps(len: &Len) -> Row {
             }
         }
     }
-    assert!(missed_valid.is_empty(), "valid tables in place >= 2 polls but never loaded: {missed_valid:?}");
-    assert!(stayed >= (len.qtable_swaps / 20) as usize, "only {stayed} valid tables stayed");
+    assert!(
+        missed_valid.is_empty(),
+        "valid tables in place >= 2 polls but never loaded: {missed_valid:?}"
+    );
+    assert!(
+        stayed >= (len.qtable_swaps / 20) as usize,
+        "only {stayed} valid tables stayed"
+    );
     let missed = u(&s, "missed_ticks");
     assert!(missed <= 1, "{missed} ticks missed: {s}");
     assert!(questions >= 8);
     let p = panics(&rig.tmp.0);
     assert_eq!(p, 0);
     let (p99, jmax) = jitter(&s);
-    eprintln!("qtable swaps: {kinds:?}, {} loaded, {} refused, {stayed} valid stayed", u(&s, "qtables_loaded"), u(&s, "qtables_refused"));
+    eprintln!(
+        "qtable swaps: {kinds:?}, {} loaded, {} refused, {stayed} valid stayed",
+        u(&s, "qtables_loaded"),
+        u(&s, "qtables_refused")
+    );
     Row {
         name: "Q-table replaced",
         secs: t.elapsed().as_secs_f64(),
@@ -1141,8 +1656,21 @@ fn daemon_kills(len: &Len) -> Row {
     let mut torn = 0;
     let mut sessions = 0;
     for i in 0..len.daemon_kills {
-        let mut d = spawn_daemon(&tmp, &cfg, &["--time-scale", "50", "--seed", &i.to_string()], &format!("d{i}.log"));
-        let mut sim = spawn_sim(&tmp, &format!("s{i}"), "healthy", 50.0, i as u64, None, false);
+        let mut d = spawn_daemon(
+            &tmp,
+            &cfg,
+            &["--time-scale", "50", "--seed", &i.to_string()],
+            &format!("d{i}.log"),
+        );
+        let mut sim = spawn_sim(
+            &tmp,
+            &format!("s{i}"),
+            "healthy",
+            50.0,
+            i as u64,
+            None,
+            false,
+        );
         std::thread::sleep(Duration::from_secs_f64(0.3 + 4.0 * rng.f64()));
         hwm = hwm.max(proc_status_kb(d.id(), "VmHWM").unwrap_or(0));
         kill(&mut d);
@@ -1151,19 +1679,48 @@ fn daemon_kills(len: &Len) -> Row {
     let mut exit_times = Vec::new();
     for i in 0..len.daemon_terms {
         let before: std::collections::BTreeSet<PathBuf> = session_files(&dir).into_iter().collect();
-        let mut d = spawn_daemon(&tmp, &cfg, &["--time-scale", "50", "--seed", &(100 + i).to_string()], &format!("t{i}.log"));
-        let mut sim = spawn_sim(&tmp, &format!("st{i}"), "healthy", 50.0, 100 + i as u64, None, false);
-        assert!(wait_for(Duration::from_secs(15), || session_files(&dir).len() > before.len()), "{}", logs(&tmp.0));
+        let mut d = spawn_daemon(
+            &tmp,
+            &cfg,
+            &["--time-scale", "50", "--seed", &(100 + i).to_string()],
+            &format!("t{i}.log"),
+        );
+        let mut sim = spawn_sim(
+            &tmp,
+            &format!("st{i}"),
+            "healthy",
+            50.0,
+            100 + i as u64,
+            None,
+            false,
+        );
+        assert!(
+            wait_for(Duration::from_secs(15), || session_files(&dir).len()
+                > before.len()),
+            "{}",
+            logs(&tmp.0)
+        );
         std::thread::sleep(Duration::from_secs_f64(0.2 + 3.0 * rng.f64()));
         hwm = hwm.max(proc_status_kb(d.id(), "VmHWM").unwrap_or(0));
         let (status, took) = term(&mut d);
         kill(&mut sim);
-        assert!(status.is_some_and(|s| s.success()), "SIGTERM {i}: exit {status:?}: {}", logs(&tmp.0));
+        assert!(
+            status.is_some_and(|s| s.success()),
+            "SIGTERM {i}: exit {status:?}: {}",
+            logs(&tmp.0)
+        );
         assert!(took < Duration::from_secs(2), "SIGTERM {i}: took {took:?}");
         exit_times.push(took.as_secs_f64());
-        for p in session_files(&dir).into_iter().filter(|p| !before.contains(p)) {
+        for p in session_files(&dir)
+            .into_iter()
+            .filter(|p| !before.contains(p))
+        {
             let (f, t) = read_back(&p);
-            assert!(!t && f.complete, "{}: not complete after SIGTERM", p.display());
+            assert!(
+                !t && f.complete,
+                "{}: not complete after SIGTERM",
+                p.display()
+            );
             assert_eq!(lost_records(&f, true), 0, "{}", p.display());
             sessions += 1;
         }
@@ -1180,7 +1737,14 @@ fn daemon_kills(len: &Len) -> Row {
     let all = logs_text(&tmp.0);
     let started = all.matches("session record ").count();
     assert_eq!(started, files.len(), "session starts vs files");
-    assert!(!all.contains("cannot create session file"), "a session went unrecorded: {}", all.lines().filter(|l| l.contains("cannot create")).collect::<Vec<_>>().join("\n"));
+    assert!(
+        !all.contains("cannot create session file"),
+        "a session went unrecorded: {}",
+        all.lines()
+            .filter(|l| l.contains("cannot create"))
+            .collect::<Vec<_>>()
+            .join("\n")
+    );
     let p = panics(&tmp.0);
     assert_eq!(p, 0);
     assert_eq!(lost, 0);
@@ -1194,9 +1758,18 @@ fn daemon_kills(len: &Len) -> Row {
 }
 
 fn logs_text(dir: &Path) -> String {
-    let mut v: Vec<PathBuf> = std::fs::read_dir(dir).into_iter().flatten().flatten().map(|e| e.path()).filter(|p| p.extension().is_some_and(|x| x == "log")).collect();
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+        .into_iter()
+        .flatten()
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|x| x == "log"))
+        .collect();
     v.sort();
-    v.iter().map(|p| std::fs::read_to_string(p).unwrap_or_default()).collect::<Vec<_>>().join("\n")
+    v.iter()
+        .map(|p| std::fs::read_to_string(p).unwrap_or_default())
+        .collect::<Vec<_>>()
+        .join("\n")
 }
 
 #[test]
@@ -1209,14 +1782,37 @@ fn kill_9_at_random_moments_leaves_readable_files_and_sigterm_complete_ones() {
 fn soak(len: &Len) -> Row {
     let t = Instant::now();
     let n = len.soak_sessions;
-    let cfg = config("rate_hz = 100\nstats_interval_s = 1", "", QUICK_SESSIONS, "");
-    let mut rig = daemon_with("soak", &cfg, &["--time-scale", "1000", "--sessions", &n.to_string(), "--seed", "1"]);
+    let cfg = config(
+        "rate_hz = 100\nstats_interval_s = 1",
+        "",
+        QUICK_SESSIONS,
+        "",
+    );
+    let mut rig = daemon_with(
+        "soak",
+        &cfg,
+        &[
+            "--time-scale",
+            "1000",
+            "--sessions",
+            &n.to_string(),
+            "--seed",
+            "1",
+        ],
+    );
     let pid = rig.daemon.id();
     let mut sim = spawn_sim(&rig.tmp, "sim", "healthy", 1000.0, 1, None, false);
     let dir = rig.sessions_dir();
     let count = || std::fs::read_dir(&dir).map(|rd| rd.count()).unwrap_or(0) as u64;
-    assert!(wait_for(Duration::from_secs(60), || count() > 10), "{}", logs(&rig.tmp.0));
-    let (rss10, fd10) = (proc_status_kb(pid, "VmRSS").unwrap_or(0), fd_count(pid).unwrap_or(0));
+    assert!(
+        wait_for(Duration::from_secs(60), || count() > 10),
+        "{}",
+        logs(&rig.tmp.0)
+    );
+    let (rss10, fd10) = (
+        proc_status_kb(pid, "VmRSS").unwrap_or(0),
+        fd_count(pid).unwrap_or(0),
+    );
     let mut rss_max = rss10;
     let limit = Duration::from_secs_f64(60.0 + n as f64 * 1.0);
     let t0 = Instant::now();
@@ -1224,34 +1820,58 @@ fn soak(len: &Len) -> Row {
         rss_max = rss_max.max(proc_status_kb(pid, "VmRSS").unwrap_or(0));
         std::thread::sleep(Duration::from_millis(200));
     }
-    let (rss_end, fd_end) = (proc_status_kb(pid, "VmRSS").unwrap_or(0), fd_count(pid).unwrap_or(0));
+    let (rss_end, fd_end) = (
+        proc_status_kb(pid, "VmRSS").unwrap_or(0),
+        fd_count(pid).unwrap_or(0),
+    );
     let hwm = proc_status_kb(pid, "VmHWM").unwrap_or(0);
     let status = wait_exit(&mut rig.daemon, Duration::from_secs(60));
     kill(&mut sim);
-    assert!(status.is_some_and(|s| s.success()), "{status:?}: {}", logs(&rig.tmp.0));
+    assert!(
+        status.is_some_and(|s| s.success()),
+        "{status:?}: {}",
+        logs(&rig.tmp.0)
+    );
     let s = read_json(&rig.summary());
     let log = rig.log();
     eprintln!("soak: RSS {rss10} kB at session 10, {rss_end} kB at {n}, max {rss_max} kB, VmHWM {hwm} kB; fds {fd10} -> {fd_end}\n{}", brief(&s));
     assert_eq!(u(&s, "sessions"), n);
     // Memory and descriptors flat: 1 MB over 990 sessions, scaled for fewer.
     let allowed = if len.full { 1024 } else { 512 };
-    assert!(rss_end <= rss10 + allowed, "RSS grew {} kB between session 10 and {n}", rss_end as i64 - rss10 as i64);
+    assert!(
+        rss_end <= rss10 + allowed,
+        "RSS grew {} kB between session 10 and {n}",
+        rss_end as i64 - rss10 as i64
+    );
     assert!(fd_end <= fd10 + 1, "file descriptors {fd10} -> {fd_end}");
     // Queues did not grow: nothing dropped anywhere.
     assert_eq!(u(&s, "events_dropped"), 0, "{s}");
     assert_eq!(u(&s, "record_errors"), 0, "{s}");
     assert_eq!(u(&s, "records_dropped"), 0, "{s}");
-    let last = log.lines().rev().find(|l| l.contains("exit (")).unwrap_or("");
-    assert!(last.contains("dropped 0)"), "outbound commands dropped: {last}");
+    let last = log
+        .lines()
+        .rev()
+        .find(|l| l.contains("exit ("))
+        .unwrap_or("");
+    assert!(
+        last.contains("dropped 0)"),
+        "outbound commands dropped: {last}"
+    );
     // Jitter unchanged: the per-second stats early and late.
     let st = stats_lines(&log);
     assert!(st.len() >= 8, "stats lines {st:?}");
     let k = (st.len() / 4).clamp(3, 20);
     let mut early: Vec<f64> = st[1..1 + k].iter().map(|x| x.1).collect();
-    let mut late: Vec<f64> = st[st.len() - 1 - k..st.len() - 1].iter().map(|x| x.1).collect();
+    let mut late: Vec<f64> = st[st.len() - 1 - k..st.len() - 1]
+        .iter()
+        .map(|x| x.1)
+        .collect();
     let (e, l) = (median(&mut early), median(&mut late));
     eprintln!("soak: jitter p99 early {e:.3} ms, late {l:.3} ms");
-    assert!(l <= 2.0 * e + 0.5, "jitter p99 grew from {e:.3} ms to {l:.3} ms");
+    assert!(
+        l <= 2.0 * e + 0.5,
+        "jitter p99 grew from {e:.3} ms to {l:.3} ms"
+    );
     let files = rig.session_files();
     assert_eq!(files.len() as u64, n);
     let mut lost = 0;
@@ -1268,8 +1888,21 @@ fn soak(len: &Len) -> Row {
     Row {
         name: "soak",
         secs: t.elapsed().as_secs_f64(),
-        fig: Fig { inputs: 0, faults: 0, sessions: n, records_lost: lost, panics: p, peak_rss_kb: hwm, jitter_p99_ms: p99, jitter_max_ms: jmax, missed_ticks: u(&s, "missed_ticks") },
-        note: format!("RSS {:+} kB (s10 -> s{n}), fds {fd10} -> {fd_end}, p99 early {e:.2} late {l:.2} ms", rss_end as i64 - rss10 as i64),
+        fig: Fig {
+            inputs: 0,
+            faults: 0,
+            sessions: n,
+            records_lost: lost,
+            panics: p,
+            peak_rss_kb: hwm,
+            jitter_p99_ms: p99,
+            jitter_max_ms: jmax,
+            missed_ticks: u(&s, "missed_ticks"),
+        },
+        note: format!(
+            "RSS {:+} kB (s10 -> s{n}), fds {fd10} -> {fd_end}, p99 early {e:.2} late {l:.2} ms",
+            rss_end as i64 - rss10 as i64
+        ),
     }
 }
 
@@ -1281,12 +1914,19 @@ fn soak_many_sessions_in_one_daemon_run() {
 // ---------------------------------------------------------------- 8. security
 
 fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
 }
 
 fn run_out(args: &[&str]) -> (Option<i32>, String) {
     let o = Command::new(bin()).args(args).output().unwrap();
-    (o.status.code(), String::from_utf8_lossy(&o.stderr).into_owned())
+    (
+        o.status.code(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
 }
 
 /// Default sockets: ipc in a 0700 runtime directory, the sockets 0600.
@@ -1296,7 +1936,11 @@ fn security_sockets() -> u64 {
     std::fs::create_dir_all(tmp.path("xdg/sar-adapt")).unwrap();
     {
         use std::os::unix::fs::PermissionsExt;
-        std::fs::set_permissions(tmp.path("xdg/sar-adapt"), std::fs::Permissions::from_mode(0o755)).unwrap();
+        std::fs::set_permissions(
+            tmp.path("xdg/sar-adapt"),
+            std::fs::Permissions::from_mode(0o755),
+        )
+        .unwrap();
     }
     let mut d = Command::new(bin())
         .args(["run", "--state-dir", tmp.path("state").to_str().unwrap()])
@@ -1306,7 +1950,8 @@ fn security_sockets() -> u64 {
         .spawn()
         .unwrap();
     let sock = tmp.path("xdg/sar-adapt/events.sock");
-    assert!(wait_for(Duration::from_secs(10), || sock.exists() && tmp.path("xdg/sar-adapt/commands.sock").exists()));
+    assert!(wait_for(Duration::from_secs(10), || sock.exists()
+        && tmp.path("xdg/sar-adapt/commands.sock").exists()));
     std::thread::sleep(Duration::from_millis(100));
     let run = tmp.path("xdg/sar-adapt");
     assert_eq!(mode(&run), 0o700, "runtime directory");
@@ -1332,14 +1977,28 @@ fn security_tcp() -> u64 {
     let tmp = Tmp::new("sec-tcp");
     let mut tried = 0;
     for (file, flag) in [
-        (format!("[endpoints]\nevents = \"tcp://0.0.0.0:{}\"\n", free_port()), None),
-        ("[endpoints]\ncommands = \"tcp://[::]:5999\"\n".to_string(), None),
+        (
+            format!("[endpoints]\nevents = \"tcp://0.0.0.0:{}\"\n", free_port()),
+            None,
+        ),
+        (
+            "[endpoints]\ncommands = \"tcp://[::]:5999\"\n".to_string(),
+            None,
+        ),
         (String::new(), Some("tcp://192.0.2.7:5555")),
     ] {
         let cfg = tmp.path("c.toml");
         std::fs::write(&cfg, &file).unwrap();
         let (state, run) = (tmp.path("state"), tmp.path("run"));
-        let mut args = vec!["run", "--config", cfg.to_str().unwrap(), "--state-dir", state.to_str().unwrap(), "--runtime-dir", run.to_str().unwrap()];
+        let mut args = vec![
+            "run",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--state-dir",
+            state.to_str().unwrap(),
+            "--runtime-dir",
+            run.to_str().unwrap(),
+        ];
         if let Some(f) = flag {
             args.extend(["--events", f]);
         }
@@ -1356,15 +2015,32 @@ fn security_tcp() -> u64 {
         std::fs::write(&cfg, format!("[endpoints]\nallow_remote = {allow}\nevents = \"tcp://{host}:{pe}\"\ncommands = \"tcp://{host}:{pc}\"\n")).unwrap();
         let log = tmp.path(&format!("{allow}.log"));
         let mut d = Command::new(bin())
-            .args(["run", "--config", cfg.to_str().unwrap(), "--state-dir", tmp.path("state").to_str().unwrap(), "--runtime-dir", tmp.path("run").to_str().unwrap()])
+            .args([
+                "run",
+                "--config",
+                cfg.to_str().unwrap(),
+                "--state-dir",
+                tmp.path("state").to_str().unwrap(),
+                "--runtime-dir",
+                tmp.path("run").to_str().unwrap(),
+            ])
             .stderr(std::fs::File::create(&log).unwrap())
             .spawn()
             .unwrap();
-        assert!(wait_for(Duration::from_secs(10), || std::fs::read_to_string(&log).unwrap_or_default().contains("listening:")), "{}", std::fs::read_to_string(&log).unwrap_or_default());
+        assert!(
+            wait_for(Duration::from_secs(10), || std::fs::read_to_string(&log)
+                .unwrap_or_default()
+                .contains("listening:")),
+            "{}",
+            std::fs::read_to_string(&log).unwrap_or_default()
+        );
         let (st, _) = term(&mut d);
         let text = std::fs::read_to_string(&log).unwrap();
         assert!(st.is_some_and(|s| s.success()), "{text}");
-        let warnings = text.lines().filter(|l| l.contains("WARN") && l.contains("accepts remote peers")).count();
+        let warnings = text
+            .lines()
+            .filter(|l| l.contains("WARN") && l.contains("accepts remote peers"))
+            .count();
         assert_eq!(warnings, if allow { 2 } else { 0 }, "{text}");
         tried += 1;
     }
@@ -1385,15 +2061,30 @@ fn walk(v: &serde_json::Value, path: &str, bad: &mut Vec<String>) {
             for (k, x) in m {
                 let lk = k.to_lowercase();
                 let words: Vec<&str> = lk.split(|c: char| !c.is_ascii_alphanumeric()).collect();
-                if ["raw", "audio", "name", "image", "wav", "stream", "frames"].iter().any(|w| lk.contains(w))
-                    || ["person", "people", "face", "faces", "yaw", "pitch", "direction", "angles"].iter().any(|w| words.contains(w))
+                if ["raw", "audio", "name", "image", "wav", "stream", "frames"]
+                    .iter()
+                    .any(|w| lk.contains(w))
+                    || [
+                        "person",
+                        "people",
+                        "face",
+                        "faces",
+                        "yaw",
+                        "pitch",
+                        "direction",
+                        "angles",
+                    ]
+                    .iter()
+                    .any(|w| words.contains(w))
                 {
                     bad.push(format!("{path}.{k}: field"));
                 }
                 walk(x, &format!("{path}.{k}"), bad);
             }
         }
-        serde_json::Value::String(s) if s.len() > 256 => bad.push(format!("{path}: string of {} bytes", s.len())),
+        serde_json::Value::String(s) if s.len() > 256 => {
+            bad.push(format!("{path}: string of {} bytes", s.len()))
+        }
         _ => {}
     }
 }
@@ -1401,7 +2092,11 @@ fn walk(v: &serde_json::Value, path: &str, bad: &mut Vec<String>) {
 /// Session files 0600 in a 0700 directory, per-question summaries only.
 fn security_session_files() -> u64 {
     let cfg = config("", "", QUICK_SESSIONS, "");
-    let mut rig = daemon_with("sec-files", &cfg, &["--time-scale", "200", "--sessions", "1", "--seed", "8"]);
+    let mut rig = daemon_with(
+        "sec-files",
+        &cfg,
+        &["--time-scale", "200", "--sessions", "1", "--seed", "8"],
+    );
     let mut sim = spawn_sim(&rig.tmp, "sim", "mci", 200.0, 8, Some(1), false);
     let st = wait_exit(&mut rig.daemon, Duration::from_secs(60));
     kill(&mut sim);
@@ -1419,9 +2114,15 @@ fn security_session_files() -> u64 {
         let v: serde_json::Value = serde_json::from_str(l).unwrap();
         walk(&v, &format!("line {}", i + 1), &mut bad);
     }
-    assert!(bad.is_empty(), "session file holds more than per-question summaries: {bad:?}");
+    assert!(
+        bad.is_empty(),
+        "session file holds more than per-question summaries: {bad:?}"
+    );
     // Nothing of the simulated person's raw stream: its person id never appears.
-    assert!(!text.contains(&sar_adapt::sim::PERSON_ID.to_string()), "a person id in the record");
+    assert!(
+        !text.contains(&sar_adapt::sim::PERSON_ID.to_string()),
+        "a person id in the record"
+    );
     1
 }
 
@@ -1436,7 +2137,12 @@ fn security_size_limits() -> u64 {
         std::fs::write(&p, b).unwrap();
         p
     };
-    let dirs = ["--state-dir", tmp.path("state").to_str().unwrap().to_string().leak(), "--runtime-dir", tmp.path("run").to_str().unwrap().to_string().leak()];
+    let dirs = [
+        "--state-dir",
+        tmp.path("state").to_str().unwrap().to_string().leak(),
+        "--runtime-dir",
+        tmp.path("run").to_str().unwrap().to_string().leak(),
+    ];
     let mut tried = 0;
     // A 2 MB config file.
     let cfg = huge("big.toml", 2 << 20, "[daemon]\n");
@@ -1445,7 +2151,10 @@ fn security_size_limits() -> u64 {
     let (code, err) = run_out(&a);
     assert_eq!(code, Some(2), "{err}");
     assert_eq!(err.trim_end().lines().count(), 1, "{err}");
-    assert!(err.contains(&sar_adapt::assets::MAX_TOML_BYTES.to_string()) && err.contains("limit"), "{err}");
+    assert!(
+        err.contains(&sar_adapt::assets::MAX_TOML_BYTES.to_string()) && err.contains("limit"),
+        "{err}"
+    );
     tried += 1;
     // A 2 MB recipe file, and a recipe path 10,000 bytes long.
     let recipe = huge("big-recipe.toml", 2 << 20, "id = \"x\"\n");
@@ -1454,7 +2163,11 @@ fn security_size_limits() -> u64 {
         let mut a = vec!["run", "--recipe", r.as_str()];
         a.extend(dirs);
         let (code, err) = run_out(&a);
-        assert!(code.is_some_and(|c| c != 0 && c != 101), "recipe {}: exit {code:?}: {err}", &r[..40.min(r.len())]);
+        assert!(
+            code.is_some_and(|c| c != 0 && c != 101),
+            "recipe {}: exit {code:?}: {err}",
+            &r[..40.min(r.len())]
+        );
         assert_eq!(err.trim_end().lines().count(), 1, "{err}");
         assert!(err.contains(want), "{err}");
         assert!(!err.contains("panicked"));
@@ -1469,31 +2182,75 @@ fn security_size_limits() -> u64 {
     std::fs::write(&cfg, "[daemon]\nqtable_poll_s = 0.1\n").unwrap();
     let log = tmp.path("q.log");
     let mut d = Command::new(bin())
-        .args(["run", "--config", cfg.to_str().unwrap(), "--qtable-dir", q.to_str().unwrap()])
+        .args([
+            "run",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--qtable-dir",
+            q.to_str().unwrap(),
+        ])
         .args(dirs)
         .stderr(std::fs::File::create(&log).unwrap())
         .spawn()
         .unwrap();
     let read = || std::fs::read_to_string(&log).unwrap_or_default();
-    assert!(wait_for(Duration::from_secs(10), || read().contains("listening:")), "{}", read());
+    assert!(
+        wait_for(Duration::from_secs(10), || read().contains("listening:")),
+        "{}",
+        read()
+    );
     std::fs::write(q.join("mci.qtable"), &big).unwrap();
-    assert!(wait_for(Duration::from_secs(5), || read().contains("refused Q-table")), "{}", read());
+    assert!(
+        wait_for(Duration::from_secs(5), || read()
+            .contains("refused Q-table")),
+        "{}",
+        read()
+    );
     let (st, _) = term(&mut d);
     assert!(st.is_some_and(|s| s.success()));
     let text = read();
     let limit = sar_adapt::qtable::MAX_FILE_BYTES.to_string();
-    assert!(text.lines().any(|l| l.contains("healthy.qtable") && l.contains(&limit) && l.contains("built into this binary")), "{text}");
-    assert!(text.lines().any(|l| l.contains("refused Q-table") && l.contains("mci.qtable") && l.contains(&limit)), "{text}");
+    assert!(
+        text.lines().any(|l| l.contains("healthy.qtable")
+            && l.contains(&limit)
+            && l.contains("built into this binary")),
+        "{text}"
+    );
+    assert!(
+        text.lines().any(|l| l.contains("refused Q-table")
+            && l.contains("mci.qtable")
+            && l.contains(&limit)),
+        "{text}"
+    );
     tried += 2;
     // Tools: a user model for the sim, a session file for the report.
     let um = huge("big-user.toml", 2 << 20, "name = \"x\"\n");
-    let (code, err) = run_out(&["sim", "--user-model", um.to_str().unwrap(), "--events", "ipc:///tmp/none-e", "--commands", "ipc:///tmp/none-c"]);
+    let (code, err) = run_out(&[
+        "sim",
+        "--user-model",
+        um.to_str().unwrap(),
+        "--events",
+        "ipc:///tmp/none-e",
+        "--commands",
+        "ipc:///tmp/none-c",
+    ]);
     assert_eq!(code, Some(2), "{err}");
-    assert!(err.contains("limit") && err.trim_end().lines().count() == 1, "{err}");
+    assert!(
+        err.contains("limit") && err.trim_end().lines().count() == 1,
+        "{err}"
+    );
     let sf = huge("big.jsonl", 5 << 20, "{}\n");
-    let (code, err) = run_out(&["report", sf.to_str().unwrap(), "--out", tmp.path("r.svg").to_str().unwrap()]);
+    let (code, err) = run_out(&[
+        "report",
+        sf.to_str().unwrap(),
+        "--out",
+        tmp.path("r.svg").to_str().unwrap(),
+    ]);
     assert!(code.is_some_and(|c| c != 0 && c != 101), "{err}");
-    assert!(err.contains("limit") && err.trim_end().lines().count() == 1, "{err}");
+    assert!(
+        err.contains("limit") && err.trim_end().lines().count() == 1,
+        "{err}"
+    );
     tried += 2;
     tried
 }
@@ -1535,7 +2292,9 @@ fn unsafe_uses(src: &str) -> Vec<usize> {
                 }
                 continue;
             }
-            b'r' if (b.get(i + 1) == Some(&b'"') || b.get(i + 1) == Some(&b'#')) && (i == 0 || !(b[i - 1].is_ascii_alphanumeric() || b[i - 1] == b'_')) => {
+            b'r' if (b.get(i + 1) == Some(&b'"') || b.get(i + 1) == Some(&b'#'))
+                && (i == 0 || !(b[i - 1].is_ascii_alphanumeric() || b[i - 1] == b'_')) =>
+            {
                 let mut j = i + 1;
                 let mut hashes = 0;
                 while b.get(j) == Some(&b'#') {
@@ -1543,7 +2302,9 @@ fn unsafe_uses(src: &str) -> Vec<usize> {
                     j += 1;
                 }
                 if b.get(j) == Some(&b'"') {
-                    let close: Vec<u8> = std::iter::once(b'"').chain(std::iter::repeat_n(b'#', hashes)).collect();
+                    let close: Vec<u8> = std::iter::once(b'"')
+                        .chain(std::iter::repeat_n(b'#', hashes))
+                        .collect();
                     j += 1;
                     while j < b.len() && !b[j..].starts_with(&close) {
                         if b[j] == b'\n' {
@@ -1579,7 +2340,12 @@ fn unsafe_uses(src: &str) -> Vec<usize> {
                     continue;
                 }
             }
-            b'u' if b[i..].starts_with(b"unsafe") && (i == 0 || !(b[i - 1].is_ascii_alphanumeric() || b[i - 1] == b'_')) && !b.get(i + 6).is_some_and(|c| c.is_ascii_alphanumeric() || *c == b'_') => {
+            b'u' if b[i..].starts_with(b"unsafe")
+                && (i == 0 || !(b[i - 1].is_ascii_alphanumeric() || b[i - 1] == b'_'))
+                && !b
+                    .get(i + 6)
+                    .is_some_and(|c| c.is_ascii_alphanumeric() || *c == b'_') =>
+            {
                 out.push(line);
             }
             _ => {}
@@ -1603,7 +2369,12 @@ fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
 fn security_no_unsafe() -> u64 {
     // The scanner finds what it should and skips comments and strings.
     assert_eq!(unsafe_uses("fn f() { unsafe { g() } }\n"), vec![1]);
-    assert_eq!(unsafe_uses("// unsafe\n/* unsafe */ let s = \"unsafe\"; let r = r#\"unsafe\"#;\nunsafe fn x() {}"), vec![3]);
+    assert_eq!(
+        unsafe_uses(
+            "// unsafe\n/* unsafe */ let s = \"unsafe\"; let r = r#\"unsafe\"#;\nunsafe fn x() {}"
+        ),
+        vec![3]
+    );
     assert!(unsafe_uses("let unsafe_code = 1; #![forbid(unsafe_code)]").is_empty());
     let mut files = Vec::new();
     rust_files(&repo().join("src"), &mut files);
@@ -1662,7 +2433,10 @@ fn figures() {
     // SAR_FIGURES=flood,soak runs only those.
     let only = std::env::var("SAR_FIGURES").ok();
     for (name, f) in all {
-        if only.as_deref().is_some_and(|o| !o.split(',').any(|x| x == name)) {
+        if only
+            .as_deref()
+            .is_some_and(|o| !o.split(',').any(|x| x == name))
+        {
             continue;
         }
         let r = f(&FULL);

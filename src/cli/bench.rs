@@ -93,8 +93,13 @@ pub fn run(a: Args) -> Outcome {
     let daemon = if a.learning_only {
         None
     } else {
-        if !(a.idle_seconds.is_finite() && (1.0..=3600.0).contains(&a.idle_seconds)) || a.games == 0 || a.games > 100 {
-            return Err(Failure::Input("--idle-seconds must be 1 to 3600 and --games 1 to 100".into()));
+        if !(a.idle_seconds.is_finite() && (1.0..=3600.0).contains(&a.idle_seconds))
+            || a.games == 0
+            || a.games > 100
+        {
+            return Err(Failure::Input(
+                "--idle-seconds must be 1 to 3600 and --games 1 to 100".into(),
+            ));
         }
         Some(super::bench_daemon::run(a.idle_seconds, a.games).map_err(Failure::Runtime)?)
     };
@@ -123,7 +128,10 @@ pub fn run(a: Args) -> Outcome {
                 "daemon latency        answer -> feedback command over ipc: p50 {:.3} ms, p99 {:.3} ms ({} answers, {} games)",
                 d.latency_p50_ms, d.latency_p99_ms, d.latency_samples, d.games
             );
-            println!("daemon tick jitter    at 10 Hz: p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms", d.jitter_p50_ms, d.jitter_p99_ms, d.jitter_max_ms);
+            println!(
+                "daemon tick jitter    at 10 Hz: p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms",
+                d.jitter_p50_ms, d.jitter_p99_ms, d.jitter_max_ms
+            );
             println!(
                 "daemon CPU            idle {:.2}% of one core over {:.0} s; during games {:.2}%",
                 d.idle_cpu_percent, d.idle_seconds, d.game_cpu_percent

@@ -47,7 +47,10 @@ fn pct(v: &mut [f64], q: f64) -> f64 {
 /// /proc/PID/stat, which would round an idle daemon to zero).
 fn cpu_seconds(pid: u32) -> Option<f64> {
     let mut ns = 0u64;
-    for t in std::fs::read_dir(format!("/proc/{pid}/task")).ok()?.flatten() {
+    for t in std::fs::read_dir(format!("/proc/{pid}/task"))
+        .ok()?
+        .flatten()
+    {
         let s = std::fs::read_to_string(t.path().join("schedstat")).ok()?;
         ns += s.split_whitespace().next()?.parse::<u64>().ok()?;
     }
@@ -57,7 +60,12 @@ fn cpu_seconds(pid: u32) -> Option<f64> {
 /// Peak resident set (VmHWM), kB.
 fn rss_peak_kb(pid: u32) -> Option<u64> {
     let s = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    s.lines().find(|l| l.starts_with("VmHWM:"))?.split_whitespace().nth(1)?.parse().ok()
+    s.lines()
+        .find(|l| l.starts_with("VmHWM:"))?
+        .split_whitespace()
+        .nth(1)?
+        .parse()
+        .ok()
 }
 
 struct Daemon {
@@ -70,8 +78,12 @@ impl Daemon {
         let exe = std::env::current_exe().map_err(|e| e.to_string())?;
         let _ = std::fs::remove_dir_all(dir);
         std::fs::create_dir_all(dir.join("qtables")).map_err(|e| e.to_string())?;
-        for (n, b) in [("healthy", crate::daemon::qwatch::BUILTIN_HEALTHY), ("mci", crate::daemon::qwatch::BUILTIN_MCI)] {
-            std::fs::write(dir.join(format!("qtables/{n}.qtable")), b).map_err(|e| e.to_string())?;
+        for (n, b) in [
+            ("healthy", crate::daemon::qwatch::BUILTIN_HEALTHY),
+            ("mci", crate::daemon::qwatch::BUILTIN_MCI),
+        ] {
+            std::fs::write(dir.join(format!("qtables/{n}.qtable")), b)
+                .map_err(|e| e.to_string())?;
         }
         let cfg = dir.join("c.toml");
         std::fs::write(&cfg, "[daemon]\nrate_hz = 10\nlog_level = \"warn\"\n[session]\nstart = \"immediately\"\nstart_delay_s = 0\nbetween_sessions_s = 0\n").map_err(|e| e.to_string())?;
@@ -92,7 +104,10 @@ impl Daemon {
             .stderr(Stdio::null())
             .spawn()
             .map_err(|e| format!("cannot start the daemon: {e}"))?;
-        let d = Daemon { child, dir: dir.to_path_buf() };
+        let d = Daemon {
+            child,
+            dir: dir.to_path_buf(),
+        };
         let t = Instant::now();
         while !d.dir.join("run/commands.sock").exists() {
             if t.elapsed() > Duration::from_secs(10) {
@@ -108,7 +123,9 @@ impl Daemon {
     }
 
     fn stop(mut self) -> serde_json::Value {
-        let _ = Command::new("kill").args(["-TERM", &self.child.id().to_string()]).status();
+        let _ = Command::new("kill")
+            .args(["-TERM", &self.child.id().to_string()])
+            .status();
         let t = Instant::now();
         while t.elapsed() < Duration::from_secs(5) {
             if let Ok(Some(_)) = self.child.try_wait() {
@@ -118,7 +135,10 @@ impl Daemon {
         }
         let _ = self.child.kill();
         let _ = self.child.wait();
-        let v = std::fs::read_to_string(self.dir.join("summary.json")).ok().and_then(|s| serde_json::from_str(&s).ok()).unwrap_or(serde_json::Value::Null);
+        let v = std::fs::read_to_string(self.dir.join("summary.json"))
+            .ok()
+            .and_then(|s| serde_json::from_str(&s).ok())
+            .unwrap_or(serde_json::Value::Null);
         let _ = std::fs::remove_dir_all(&self.dir);
         v
     }
@@ -127,11 +147,21 @@ impl Daemon {
 /// Plays the shim for `games` games; returns answer-to-feedback latencies (ms).
 async fn play(dir: &Path, games: u32, recipe: &Recipe) -> Result<Vec<f64>, String> {
     let mut push = zeromq::PushSocket::new();
-    push.connect(&format!("ipc://{}/run/events.sock", dir.display())).await.map_err(|e| e.to_string())?;
+    push.connect(&format!("ipc://{}/run/events.sock", dir.display()))
+        .await
+        .map_err(|e| e.to_string())?;
     let mut pull = zeromq::PullSocket::new();
-    pull.connect(&format!("ipc://{}/run/commands.sock", dir.display())).await.map_err(|e| e.to_string())?;
+    pull.connect(&format!("ipc://{}/run/commands.sock", dir.display()))
+        .await
+        .map_err(|e| e.to_string())?;
     let send = |m: ShimMessage| zeromq::ZmqMessage::from(wire::encode(&m));
-    push.send(send(ShimMessage::Hello { protocol: PROTOCOL_VERSION, software: "bench".into(), capabilities: vec![] })).await.map_err(|e| e.to_string())?;
+    push.send(send(ShimMessage::Hello {
+        protocol: PROTOCOL_VERSION,
+        software: "bench".into(),
+        capabilities: vec![],
+    }))
+    .await
+    .map_err(|e| e.to_string())?;
     let mut lat = Vec::new();
     let mut answered_at: Option<Instant> = None;
     let mut goodbyes = 0;
@@ -140,16 +170,22 @@ async fn play(dir: &Path, games: u32, recipe: &Recipe) -> Result<Vec<f64>, Strin
     while goodbyes < games && Instant::now() < deadline {
         if last_hb.elapsed() > Duration::from_millis(400) {
             last_hb = Instant::now();
-            let _ = push.send(send(ShimMessage::Heartbeat { seq: 0, ts: 0.0 })).await;
+            let _ = push
+                .send(send(ShimMessage::Heartbeat { seq: 0, ts: 0.0 }))
+                .await;
         }
         let msg = match tokio::time::timeout(Duration::from_millis(200), pull.recv()).await {
             Ok(Ok(m)) => m,
             _ => continue,
         };
         let Some(frame) = msg.get(0) else { continue };
-        let Ok(m) = wire::decode_daemon(frame) else { continue };
+        let Ok(m) = wire::decode_daemon(frame) else {
+            continue;
+        };
         let stage = match &m {
-            DaemonMessage::Say { meta: Some(meta), .. } => Some(meta.clone()),
+            DaemonMessage::Say {
+                meta: Some(meta), ..
+            } => Some(meta.clone()),
             _ => None,
         };
         if let (Some(t), Some(meta)) = (answered_at, &stage) {
@@ -159,17 +195,41 @@ async fn play(dir: &Path, games: u32, recipe: &Recipe) -> Result<Vec<f64>, Strin
             }
         }
         if let DaemonMessage::Hello { .. } = m {
-            push.send(send(ShimMessage::Hello { protocol: PROTOCOL_VERSION, software: "bench".into(), capabilities: vec![] })).await.map_err(|e| e.to_string())?;
+            push.send(send(ShimMessage::Hello {
+                protocol: PROTOCOL_VERSION,
+                software: "bench".into(),
+                capabilities: vec![],
+            }))
+            .await
+            .map_err(|e| e.to_string())?;
             continue;
         }
         if let Some(id) = m.id() {
-            push.send(send(ShimMessage::Reply { id, ok: true, error: None, elapsed_ms: 0.0 })).await.map_err(|e| e.to_string())?;
+            push.send(send(ShimMessage::Reply {
+                id,
+                ok: true,
+                error: None,
+                elapsed_ms: 0.0,
+            }))
+            .await
+            .map_err(|e| e.to_string())?;
         }
         if let (DaemonMessage::Say { language, .. }, Some(meta)) = (&m, stage) {
-            let lang = if language == "Italian" { Language::It } else { Language::En };
+            let lang = if language == "Italian" {
+                Language::It
+            } else {
+                Language::En
+            };
             let words = match meta.stage.as_str() {
-                "ready" => Some(if lang == Language::It { "sì".to_string() } else { "yes".to_string() }),
-                "question" => meta.question.and_then(|q| recipe.questions.get(q as usize)).and_then(|q| q.option_phrases(q.correct, lang).into_iter().next()),
+                "ready" => Some(if lang == Language::It {
+                    "sì".to_string()
+                } else {
+                    "yes".to_string()
+                }),
+                "question" => meta
+                    .question
+                    .and_then(|q| recipe.questions.get(q as usize))
+                    .and_then(|q| q.option_phrases(q.correct, lang).into_iter().next()),
                 "goodbye" => {
                     goodbyes += 1;
                     None
@@ -177,7 +237,11 @@ async fn play(dir: &Path, games: u32, recipe: &Recipe) -> Result<Vec<f64>, Strin
                 _ => None,
             };
             if let Some(w) = words {
-                let ev = ShimMessage::Event { key: "WordRecognized".into(), value: rmpv::Value::Array(vec![w.into(), 0.9.into()]), ts: 0.0 };
+                let ev = ShimMessage::Event {
+                    key: "WordRecognized".into(),
+                    value: rmpv::Value::Array(vec![w.into(), 0.9.into()]),
+                    ts: 0.0,
+                };
                 if meta.stage == "question" {
                     answered_at = Some(Instant::now());
                 }
@@ -192,7 +256,10 @@ async fn play(dir: &Path, games: u32, recipe: &Recipe) -> Result<Vec<f64>, Strin
 pub fn run(idle: f64, games: u32) -> Result<DaemonBench, String> {
     let base = std::env::temp_dir().join(format!("sar-bench-{}", std::process::id()));
     let recipe = Recipe::resolve("pasta-al-pomodoro").map_err(|e| e.to_string())?;
-    let mut out = DaemonBench { games, ..DaemonBench::default() };
+    let mut out = DaemonBench {
+        games,
+        ..DaemonBench::default()
+    };
 
     // Idle: the loop ticking at 10 Hz with no robot connected.
     let d = Daemon::start(&base.join("idle"), &[])?;
@@ -206,10 +273,23 @@ pub fn run(idle: f64, games: u32) -> Result<DaemonBench, String> {
 
     // Games, with every duration shortened 20 times (the loop stays at 10 Hz).
     let dir = base.join("game");
-    let d = Daemon::start(&dir, &["--time-scale", "20", "--sessions", &games.to_string(), "--language", "en"])?;
+    let d = Daemon::start(
+        &dir,
+        &[
+            "--time-scale",
+            "20",
+            "--sessions",
+            &games.to_string(),
+            "--language",
+            "en",
+        ],
+    )?;
     let c0 = cpu_seconds(d.pid()).unwrap_or(0.0);
     let t = Instant::now();
-    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().map_err(|e| e.to_string())?;
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .map_err(|e| e.to_string())?;
     let mut lat = rt.block_on(play(&dir, games, &recipe))?;
     out.game_seconds = t.elapsed().as_secs_f64();
     out.game_cpu_percent = (cpu_seconds(d.pid()).unwrap_or(0.0) - c0) / out.game_seconds * 100.0;

@@ -42,14 +42,22 @@ pub struct Args {
 
 pub fn run(a: Args) -> Outcome {
     if !(a.speed.is_finite() && (0.1..=200.0).contains(&a.speed)) {
-        return Err(Failure::Input(format!("--speed {}: must be between 0.1 and 200", a.speed)));
+        return Err(Failure::Input(format!(
+            "--speed {}: must be between 0.1 and 200",
+            a.speed
+        )));
     }
     let dir = std::env::temp_dir().join(format!("sar-adapt-demo-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let (state, runtime, qdir) = (dir.join("state"), dir.join("run"), dir.join("qtables"));
-    crate::fsutil::private_dir(&qdir).map_err(|e| Failure::Runtime(format!("cannot create {}: {e}", qdir.display())))?;
-    for (name, bytes) in [("healthy", daemon::qwatch::BUILTIN_HEALTHY), ("mci", daemon::qwatch::BUILTIN_MCI)] {
-        std::fs::write(qdir.join(format!("{name}.qtable")), bytes).map_err(|e| Failure::Runtime(e.to_string()))?;
+    crate::fsutil::private_dir(&qdir)
+        .map_err(|e| Failure::Runtime(format!("cannot create {}: {e}", qdir.display())))?;
+    for (name, bytes) in [
+        ("healthy", daemon::qwatch::BUILTIN_HEALTHY),
+        ("mci", daemon::qwatch::BUILTIN_MCI),
+    ] {
+        std::fs::write(qdir.join(format!("{name}.qtable")), bytes)
+            .map_err(|e| Failure::Runtime(e.to_string()))?;
     }
     let mut cfg = Config::defaults().map_err(|e| Failure::Input(e.to_string()))?;
     cfg.daemon.state_dir = state.display().to_string();
@@ -64,7 +72,8 @@ pub fn run(a: Args) -> Outcome {
     cfg.session.recipe = a.recipe.clone();
     cfg.session.start = "immediately".into();
     cfg.session.start_delay_s = 1.0;
-    cfg.check("demo options").map_err(|e| Failure::Input(e.to_string().replacen("demo options: `session.", "--", 1)))?;
+    cfg.check("demo options")
+        .map_err(|e| Failure::Input(e.to_string().replacen("demo options: `session.", "--", 1)))?;
     super::init_logging("warn");
 
     println!(
@@ -89,18 +98,35 @@ pub fn run(a: Args) -> Outcome {
         .name("sim".into())
         .spawn(move || sim::run(sim_opts))
         .map_err(|e| Failure::Runtime(format!("cannot start the simulator: {e}")))?;
-    let result = daemon::run(cfg, RunOptions { sessions: Some(1), seed: Some(a.seed), transcript: true });
+    let result = daemon::run(
+        cfg,
+        RunOptions {
+            sessions: Some(1),
+            seed: Some(a.seed),
+            transcript: true,
+        },
+    );
     stop.store(true, Ordering::Relaxed);
-    let sim_result = sim_thread.join().map_err(|_| Failure::Runtime("the simulator thread panicked".into()))?;
+    let sim_result = sim_thread
+        .join()
+        .map_err(|_| Failure::Runtime("the simulator thread panicked".into()))?;
     let summary = result.map_err(Failure::Runtime)?;
     let sim = sim_result.map_err(Failure::Runtime)?;
     let elapsed = started.elapsed().as_secs_f64();
-    let file = summary.session_files.last().cloned().ok_or_else(|| Failure::Runtime("no session record was written".into()))?;
+    let file = summary
+        .session_files
+        .last()
+        .cloned()
+        .ok_or_else(|| Failure::Runtime("no session record was written".into()))?;
     let s = session::read(&file).map_err(Failure::Runtime)?;
     println!();
     print_summary(&s, &sim, elapsed, &summary);
     if a.keep {
-        println!("\nsession record: {}  (draw it: sar-adapt report {} --out session.svg)", file.display(), file.display());
+        println!(
+            "\nsession record: {}  (draw it: sar-adapt report {} --out session.svg)",
+            file.display(),
+            file.display()
+        );
     } else {
         let _ = std::fs::remove_dir_all(&dir);
     }
@@ -112,13 +138,26 @@ fn print_summary(s: &session::SessionFile, sim: &SimSummary, elapsed: f64, d: &d
     let mut score = None;
     for r in &s.records {
         match r {
-            Record::Question { index, state, action, answer, .. } => rows.push((*index, state.clone(), action.clone(), answer.right)),
-            Record::End { score: sc, questions, reason, .. } => score = Some((*sc, *questions, reason.clone())),
+            Record::Question {
+                index,
+                state,
+                action,
+                answer,
+                ..
+            } => rows.push((*index, state.clone(), action.clone(), answer.right)),
+            Record::End {
+                score: sc,
+                questions,
+                reason,
+                ..
+            } => score = Some((*sc, *questions, reason.clone())),
             _ => {}
         }
     }
     match &score {
-        Some((sc, q, reason)) => println!("Session {reason}: {sc} of {q} answers right, in {elapsed:.1} s."),
+        Some((sc, q, reason)) => {
+            println!("Session {reason}: {sc} of {q} answers right, in {elapsed:.1} s.")
+        }
         None => println!("Session did not finish ({elapsed:.1} s)."),
     }
     let actions: Vec<&str> = rows.iter().map(|r| r.2.as_str()).collect();
@@ -130,7 +169,9 @@ fn print_summary(s: &session::SessionFile, sim: &SimSummary, elapsed: f64, d: &d
     let (mut gaze_ok, mut smile_ok, mut eng_ok, mut n) = (0, 0, 0, 0);
     let mut confusion = [[0u32; 3]; 3];
     for (index, state, _, _) in &rows {
-        let Some(t) = truth.iter().find(|t| t.question == *index) else { continue };
+        let Some(t) = truth.iter().find(|t| t.question == *index) else {
+            continue;
+        };
         n += 1;
         gaze_ok += (Gaze::from_label(&state.gaze) == Some(t.gaze)) as u32;
         smile_ok += (Smile::from_label(&state.smile) == Some(t.smile)) as u32;
@@ -139,7 +180,15 @@ fn print_summary(s: &session::SessionFile, sim: &SimSummary, elapsed: f64, d: &d
             confusion[t.hidden.index()][e.index()] += 1;
         }
     }
-    let true_levels: Vec<&str> = rows.iter().filter_map(|r| truth.iter().find(|t| t.question == r.0).map(|t| t.hidden.label())).collect();
+    let true_levels: Vec<&str> = rows
+        .iter()
+        .filter_map(|r| {
+            truth
+                .iter()
+                .find(|t| t.question == r.0)
+                .map(|t| t.hidden.label())
+        })
+        .collect();
     println!("True (hidden) engagement: {}", true_levels.join(", "));
     if n > 0 {
         println!(

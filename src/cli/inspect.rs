@@ -92,7 +92,9 @@ pub fn run(a: Args) -> Outcome {
         "greedy actions: enthusiastic {} states, neutral {}, stimulating {}",
         counts[0], counts[1], counts[2]
     );
-    let unvisited = State::all().filter(|s| t.q(*s).iter().all(|v| *v == 0.0)).count();
+    let unvisited = State::all()
+        .filter(|s| t.q(*s).iter().all(|v| *v == 0.0))
+        .count();
     if unvisited > 0 {
         println!(
             "{unvisited} states have all Q-values 0 (never reached in training, e.g. excluded by the \

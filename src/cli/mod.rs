@@ -12,8 +12,8 @@ mod demo;
 mod eval;
 mod inspect;
 mod report;
-mod sim;
 mod run;
+mod sim;
 mod train;
 
 /// Why a subcommand failed.

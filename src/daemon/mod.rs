@@ -146,12 +146,16 @@ fn load_assets(cfg: &Config) -> Result<Assets, String> {
         let profile = if cfg.daemon.assets_dir.is_empty() {
             PersonalityProfile::resolve(p.label())
         } else {
-            let path = dir.join("personalities").join(format!("{}.toml", p.label()));
+            let path = dir
+                .join("personalities")
+                .join(format!("{}.toml", p.label()));
             PersonalityProfile::load(&crate::assets::Source::Path(path))
         };
         personalities.push((p, profile.map_err(|e| e.to_string())?));
     }
-    let in_dir = dir.join("recipes").join(format!("{}.toml", cfg.session.recipe));
+    let in_dir = dir
+        .join("recipes")
+        .join(format!("{}.toml", cfg.session.recipe));
     let recipe = if !cfg.daemon.assets_dir.is_empty() && in_dir.is_file() {
         Recipe::load(&crate::assets::Source::Path(in_dir))
     } else {
@@ -258,17 +262,31 @@ async fn main_loop(cfg: Config, opts: RunOptions) -> Result<RunSummary, String> 
     if let Err(e) = crate::fsutil::private_dir(&state) {
         error!("cannot prepare state directory {}: {e} (sessions will run; records may not be written)", state.display());
     }
-    let ev = if cfg.endpoints.events.is_empty() { config::default_endpoint(&runtime, "events") } else { cfg.endpoints.events.clone() };
-    let cmd = if cfg.endpoints.commands.is_empty() { config::default_endpoint(&runtime, "commands") } else { cfg.endpoints.commands.clone() };
-    let ev = Endpoint::parse(&ev, cfg.endpoints.allow_remote).map_err(|e| format!("endpoints.events: {e}"))?;
-    let cmd = Endpoint::parse(&cmd, cfg.endpoints.allow_remote).map_err(|e| format!("endpoints.commands: {e}"))?;
+    let ev = if cfg.endpoints.events.is_empty() {
+        config::default_endpoint(&runtime, "events")
+    } else {
+        cfg.endpoints.events.clone()
+    };
+    let cmd = if cfg.endpoints.commands.is_empty() {
+        config::default_endpoint(&runtime, "commands")
+    } else {
+        cfg.endpoints.commands.clone()
+    };
+    let ev = Endpoint::parse(&ev, cfg.endpoints.allow_remote)
+        .map_err(|e| format!("endpoints.events: {e}"))?;
+    let cmd = Endpoint::parse(&cmd, cfg.endpoints.allow_remote)
+        .map_err(|e| format!("endpoints.commands: {e}"))?;
     for e in [&ev, &cmd] {
         if e.is_remote() {
             warn!("endpoint {} accepts remote peers (endpoints.allow_remote = true): anyone who can reach it can drive the robot", e.zmq());
         }
     }
     let assets = load_assets(&cfg)?;
-    let qdir = if cfg.daemon.qtable_dir.is_empty() { state.join("qtables") } else { PathBuf::from(&cfg.daemon.qtable_dir) };
+    let qdir = if cfg.daemon.qtable_dir.is_empty() {
+        state.join("qtables")
+    } else {
+        PathBuf::from(&cfg.daemon.qtable_dir)
+    };
     let tables = qwatch::Tables::load(&qdir);
     let writer = records::RecordWriter::start(state.join("sessions"));
     let link = Link::bind(&ev, &cmd, cfg.daemon.event_queue).await?;
@@ -319,7 +337,11 @@ async fn main_loop(cfg: Config, opts: RunOptions) -> Result<RunSummary, String> 
         t0: Instant::now(),
         perception,
         game: None,
-        caregiver: Caregiver { personality: None, profile: None, start: false },
+        caregiver: Caregiver {
+            personality: None,
+            profile: None,
+            start: false,
+        },
         link_up: false,
         tablet: false,
         last_seen: Duration::ZERO,
@@ -395,7 +417,11 @@ impl Shell {
         let now = self.now();
         self.last_seen = now;
         match m {
-            ShimMessage::Hello { protocol, software, capabilities } => {
+            ShimMessage::Hello {
+                protocol,
+                software,
+                capabilities,
+            } => {
                 if protocol != PROTOCOL_VERSION {
                     self.summary.events_rejected += 1;
                     error!("shim `{software}` speaks protocol {protocol}, this daemon {PROTOCOL_VERSION}: ignoring it");
@@ -403,7 +429,10 @@ impl Shell {
                 }
                 self.tablet = capabilities.iter().any(|c| c == "tablet");
                 if !self.link_up {
-                    info!("robot connected: {software} (capabilities: {})", capabilities.join(", "));
+                    info!(
+                        "robot connected: {software} (capabilities: {})",
+                        capabilities.join(", ")
+                    );
                 }
                 self.link_up = true;
                 if let Some(g) = self.game.as_mut() {
@@ -411,9 +440,17 @@ impl Shell {
                 }
             }
             ShimMessage::Heartbeat { .. } => {}
-            ShimMessage::Reply { id, ok, error, elapsed_ms } => {
+            ShimMessage::Reply {
+                id,
+                ok,
+                error,
+                elapsed_ms,
+            } => {
                 if !ok {
-                    debug!("command {id} failed after {elapsed_ms:.0} ms: {}", error.unwrap_or_default());
+                    debug!(
+                        "command {id} failed after {elapsed_ms:.0} ms: {}",
+                        error.unwrap_or_default()
+                    );
                 }
                 if let Some(g) = self.game.as_mut() {
                     g.on_reply(id, ok);
@@ -435,14 +472,20 @@ impl Shell {
                 }
                 None => self.summary.events_rejected += 1,
             },
-            "SarAdapt/Personality" => match caregiver_text(value).as_deref().and_then(Personality::from_label) {
+            "SarAdapt/Personality" => match caregiver_text(value)
+                .as_deref()
+                .and_then(Personality::from_label)
+            {
                 Some(p) => {
                     info!("caregiver chose personality {}", p.label());
                     self.caregiver.personality = Some(p);
                 }
                 None => self.summary.events_rejected += 1,
             },
-            "SarAdapt/Profile" => match caregiver_text(value).as_deref().and_then(Profile::from_label) {
+            "SarAdapt/Profile" => match caregiver_text(value)
+                .as_deref()
+                .and_then(Profile::from_label)
+            {
                 Some(p) => {
                     info!("caregiver chose profile {}", p.label());
                     self.caregiver.profile = Some(p);
@@ -451,7 +494,11 @@ impl Shell {
             },
             "SarAdapt/Start" => self.caregiver.start = true,
             "SarAdapt/Debug/Stall" if self.set.fault_injection => {
-                let s = value.as_f64().or_else(|| value.as_u64().map(|v| v as f64)).unwrap_or(0.0).clamp(0.0, 60.0);
+                let s = value
+                    .as_f64()
+                    .or_else(|| value.as_u64().map(|v| v as f64))
+                    .unwrap_or(0.0)
+                    .clamp(0.0, 60.0);
                 warn!("fault injection: stalling the loop for {s} s");
                 std::thread::sleep(Duration::from_secs_f64(s));
             }
@@ -476,7 +523,10 @@ impl Shell {
         if self.link_up && now.saturating_sub(self.last_seen) > self.set.shim_timeout {
             self.link_up = false;
             self.summary.robot_lost += 1;
-            warn!("robot lost: no message from the shim for {:.1} s", now.saturating_sub(self.last_seen).as_secs_f64());
+            warn!(
+                "robot lost: no message from the shim for {:.1} s",
+                now.saturating_sub(self.last_seen).as_secs_f64()
+            );
             if let Some(g) = self.game.as_mut() {
                 effects.extend(g.on_link(false, &mut ctx!(self, now)));
             }
@@ -529,8 +579,16 @@ impl Shell {
             self.assets = a;
         }
         let s = &self.cfg.session;
-        self.personality = self.caregiver.personality.or_else(|| Personality::from_label(&s.personality)).unwrap_or(Personality::Extrovert);
-        self.profile = self.caregiver.profile.or_else(|| Profile::from_label(&s.profile)).unwrap_or(Profile::Healthy);
+        self.personality = self
+            .caregiver
+            .personality
+            .or_else(|| Personality::from_label(&s.personality))
+            .unwrap_or(Personality::Extrovert);
+        self.profile = self
+            .caregiver
+            .profile
+            .or_else(|| Profile::from_label(&s.profile))
+            .unwrap_or(Profile::Healthy);
         let language = Language::from_code(&s.language).unwrap_or(Language::It);
         // A daemon restarted within the same second (a crash, systemd's
         // restart) must not reuse an id whose file exists: that session
@@ -538,7 +596,13 @@ impl Shell {
         let stamp = utc_stamp(wall());
         let mut n = self.summary.sessions + 1;
         let mut session_id = format!("{stamp}-{n:03}");
-        while n < self.summary.sessions + 1000 && self.writer.dir.join(records::file_name(&session_id)).exists() {
+        while n < self.summary.sessions + 1000
+            && self
+                .writer
+                .dir
+                .join(records::file_name(&session_id))
+                .exists()
+        {
             n += 1;
             session_id = format!("{stamp}-{n:03}");
         }
@@ -586,20 +650,33 @@ impl Shell {
             self.next_start = now + self.set.between;
             self.caregiver.personality = None;
             self.caregiver.profile = None;
-            if self.opts.sessions.is_some_and(|n| self.summary.sessions >= n) {
+            if self
+                .opts
+                .sessions
+                .is_some_and(|n| self.summary.sessions >= n)
+            {
                 self.stop_reason = Some("session count reached");
             }
         }
     }
 
     fn housekeeping(&mut self, now: Duration) {
-        if self.last_heartbeat.is_none_or(|t| now.saturating_sub(t) >= self.set.heartbeat) {
+        if self
+            .last_heartbeat
+            .is_none_or(|t| now.saturating_sub(t) >= self.set.heartbeat)
+        {
             self.last_heartbeat = Some(now);
             self.hb_seq += 1;
             if !self.link_up {
-                self.link.send(&DaemonMessage::Hello { protocol: PROTOCOL_VERSION, software: format!("sar-adapt {}", crate::VERSION) });
+                self.link.send(&DaemonMessage::Hello {
+                    protocol: PROTOCOL_VERSION,
+                    software: format!("sar-adapt {}", crate::VERSION),
+                });
             }
-            self.link.send(&DaemonMessage::Heartbeat { seq: self.hb_seq, ts: wall() });
+            self.link.send(&DaemonMessage::Heartbeat {
+                seq: self.hb_seq,
+                ts: wall(),
+            });
         }
         if now.saturating_sub(self.last_qpoll) >= self.set.qpoll {
             self.last_qpoll = now;
@@ -615,12 +692,22 @@ impl Shell {
         }
         if now.saturating_sub(self.last_stats) >= self.set.stats_every {
             self.last_stats = now;
-            info!("{}; {}", self.loop_stats.period_line(), counters_line(&self.link.counters, &self.summary));
+            info!(
+                "{}; {}",
+                self.loop_stats.period_line(),
+                counters_line(&self.link.counters, &self.summary)
+            );
         }
     }
 
     fn apply(&self, effects: &[Effect]) {
-        apply(effects, &self.link, &self.writer, self.link_up, self.opts.transcript);
+        apply(
+            effects,
+            &self.link,
+            &self.writer,
+            self.link_up,
+            self.opts.transcript,
+        );
     }
 
     /// Shutdown: stop the robot, close the session, flush, leave.
@@ -655,9 +742,21 @@ impl Shell {
         summary.messages = LinkCounters::get(&c.received);
         summary.bad_messages = c.bad();
         summary.events_dropped = LinkCounters::get(&c.events_dropped);
-        summary.records_written = self.writer.counters.written.load(std::sync::atomic::Ordering::Relaxed);
-        summary.record_errors = self.writer.counters.errors.load(std::sync::atomic::Ordering::Relaxed);
-        summary.records_dropped = self.writer.counters.dropped.load(std::sync::atomic::Ordering::Relaxed);
+        summary.records_written = self
+            .writer
+            .counters
+            .written
+            .load(std::sync::atomic::Ordering::Relaxed);
+        summary.record_errors = self
+            .writer
+            .counters
+            .errors
+            .load(std::sync::atomic::Ordering::Relaxed);
+        summary.records_dropped = self
+            .writer
+            .counters
+            .dropped
+            .load(std::sync::atomic::Ordering::Relaxed);
         if let Ok(rd) = std::fs::read_dir(&self.writer.dir) {
             let mut files: Vec<PathBuf> = rd
                 .filter_map(|e| e.ok().map(|e| e.path()))

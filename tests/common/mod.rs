@@ -9,7 +9,9 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 pub fn bin() -> PathBuf {
-    std::env::var_os("SAR_ADAPT_BIN").map(PathBuf::from).unwrap_or_else(|| PathBuf::from(env!("CARGO_BIN_EXE_sar-adapt")))
+    std::env::var_os("SAR_ADAPT_BIN")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_BIN_EXE_sar-adapt")))
 }
 
 pub fn repo() -> PathBuf {
@@ -70,7 +72,11 @@ impl Rig {
     /// Session files, oldest first.
     pub fn session_files(&self) -> Vec<PathBuf> {
         let mut v: Vec<PathBuf> = std::fs::read_dir(self.sessions_dir())
-            .map(|rd| rd.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.extension().is_some_and(|x| x == "jsonl")).collect())
+            .map(|rd| {
+                rd.filter_map(|e| e.ok().map(|e| e.path()))
+                    .filter(|p| p.extension().is_some_and(|x| x == "jsonl"))
+                    .collect()
+            })
             .unwrap_or_default();
         v.sort();
         v
@@ -78,9 +84,23 @@ impl Rig {
     /// Starts the simulator against this daemon.
     pub fn sim(&self, user_model: &str, speed: f64, seed: u64, sessions: Option<u32>) -> Child {
         let mut c = Command::new(bin());
-        c.args(["sim", "--events", &self.events(), "--commands", &self.commands(), "--user-model", user_model])
-            .args(["--speed", &speed.to_string(), "--seed", &seed.to_string(), "--transcript"])
-            .args(["--truth", self.tmp.path("truth.jsonl").to_str().unwrap()]);
+        c.args([
+            "sim",
+            "--events",
+            &self.events(),
+            "--commands",
+            &self.commands(),
+            "--user-model",
+            user_model,
+        ])
+        .args([
+            "--speed",
+            &speed.to_string(),
+            "--seed",
+            &seed.to_string(),
+            "--transcript",
+        ])
+        .args(["--truth", self.tmp.path("truth.jsonl").to_str().unwrap()]);
         if let Some(n) = sessions {
             c.args(["--sessions", &n.to_string()]);
         }
@@ -99,7 +119,11 @@ pub fn daemon(name: &str, extra: &[&str]) -> Rig {
     let tmp = Tmp::new(name);
     std::fs::create_dir_all(tmp.path("qtables")).unwrap();
     for m in ["healthy", "mci"] {
-        std::fs::copy(repo().join(format!("assets/qtables/{m}.qtable")), tmp.path(&format!("qtables/{m}.qtable"))).unwrap();
+        std::fs::copy(
+            repo().join(format!("assets/qtables/{m}.qtable")),
+            tmp.path(&format!("qtables/{m}.qtable")),
+        )
+        .unwrap();
     }
     let cfg = tmp.path("config.toml");
     std::fs::write(
@@ -119,7 +143,9 @@ pub fn daemon(name: &str, extra: &[&str]) -> Rig {
         .stdin(Stdio::null());
     let daemon = c.spawn().unwrap();
     let rig = Rig { tmp, daemon };
-    wait_for(Duration::from_secs(10), || rig.tmp.path("run/events.sock").exists());
+    wait_for(Duration::from_secs(10), || {
+        rig.tmp.path("run/events.sock").exists()
+    });
     rig
 }
 
@@ -150,11 +176,14 @@ pub fn wait_exit(c: &mut Child, limit: Duration) -> Option<std::process::ExitSta
 }
 
 pub fn signal(c: &Child, sig: &str) {
-    let _ = Command::new("kill").args([&format!("-{sig}"), &c.id().to_string()]).status();
+    let _ = Command::new("kill")
+        .args([&format!("-{sig}"), &c.id().to_string()])
+        .status();
 }
 
 pub fn read_json(p: &Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(p).unwrap_or_default()).unwrap_or(serde_json::Value::Null)
+    serde_json::from_str(&std::fs::read_to_string(p).unwrap_or_default())
+        .unwrap_or(serde_json::Value::Null)
 }
 
 // ---- Added for tests/reliability.rs (faults, soak, security, figures). ----
@@ -163,7 +192,11 @@ pub fn read_json(p: &Path) -> serde_json::Value {
 pub fn install_qtables(tmp: &Tmp) {
     std::fs::create_dir_all(tmp.path("qtables")).unwrap();
     for m in ["healthy", "mci"] {
-        std::fs::copy(repo().join(format!("assets/qtables/{m}.qtable")), tmp.path(&format!("qtables/{m}.qtable"))).unwrap();
+        std::fs::copy(
+            repo().join(format!("assets/qtables/{m}.qtable")),
+            tmp.path(&format!("qtables/{m}.qtable")),
+        )
+        .unwrap();
     }
 }
 
@@ -185,7 +218,9 @@ pub fn spawn_daemon(tmp: &Tmp, config: &str, extra: &[&str], log: &str) -> Child
         .stderr(std::fs::File::create(tmp.path(log)).unwrap())
         .stdin(Stdio::null());
     let child = c.spawn().unwrap();
-    wait_for(Duration::from_secs(10), || tmp.path("run/events.sock").exists());
+    wait_for(Duration::from_secs(10), || {
+        tmp.path("run/events.sock").exists()
+    });
     child
 }
 
@@ -199,11 +234,33 @@ pub fn daemon_with(name: &str, config: &str, extra: &[&str]) -> Rig {
 
 /// Starts the simulator against the rig's sockets, its stdout and stderr
 /// in `<tag>.out` and `<tag>.log` (no transcript unless asked).
-pub fn spawn_sim(tmp: &Tmp, tag: &str, user_model: &str, speed: f64, seed: u64, sessions: Option<u32>, transcript: bool) -> Child {
+pub fn spawn_sim(
+    tmp: &Tmp,
+    tag: &str,
+    user_model: &str,
+    speed: f64,
+    seed: u64,
+    sessions: Option<u32>,
+    transcript: bool,
+) -> Child {
     let mut c = Command::new(bin());
-    c.args(["sim", "--events", &format!("ipc://{}/run/events.sock", tmp.0.display())])
-        .args(["--commands", &format!("ipc://{}/run/commands.sock", tmp.0.display())])
-        .args(["--user-model", user_model, "--speed", &speed.to_string(), "--seed", &seed.to_string()]);
+    c.args([
+        "sim",
+        "--events",
+        &format!("ipc://{}/run/events.sock", tmp.0.display()),
+    ])
+    .args([
+        "--commands",
+        &format!("ipc://{}/run/commands.sock", tmp.0.display()),
+    ])
+    .args([
+        "--user-model",
+        user_model,
+        "--speed",
+        &speed.to_string(),
+        "--seed",
+        &seed.to_string(),
+    ]);
     if transcript {
         c.arg("--transcript");
     }
@@ -220,22 +277,33 @@ pub fn spawn_sim(tmp: &Tmp, tag: &str, user_model: &str, speed: f64, seed: u64, 
 /// One `kB` field of /proc/<pid>/status (`VmRSS`, `VmHWM`, ...).
 pub fn proc_status_kb(pid: u32, field: &str) -> Option<u64> {
     let s = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    s.lines().find(|l| l.starts_with(&format!("{field}:")))?.split_whitespace().nth(1)?.parse().ok()
+    s.lines()
+        .find(|l| l.starts_with(&format!("{field}:")))?
+        .split_whitespace()
+        .nth(1)?
+        .parse()
+        .ok()
 }
 
 /// Open file descriptors of a process.
 pub fn fd_count(pid: u32) -> Option<usize> {
-    std::fs::read_dir(format!("/proc/{pid}/fd")).ok().map(|rd| rd.count())
+    std::fs::read_dir(format!("/proc/{pid}/fd"))
+        .ok()
+        .map(|rd| rd.count())
 }
 
 /// Whether this process runs as root (mounts for the read-only / full disk tests).
 pub fn is_root() -> bool {
     use std::os::unix::fs::MetadataExt;
-    std::fs::metadata("/proc/self").map(|m| m.uid() == 0).unwrap_or(false)
+    std::fs::metadata("/proc/self")
+        .map(|m| m.uid() == 0)
+        .unwrap_or(false)
 }
 
 /// The permission bits of a path.
 pub fn mode(p: &Path) -> u32 {
     use std::os::unix::fs::PermissionsExt;
-    std::fs::metadata(p).map(|m| m.permissions().mode() & 0o777).unwrap_or(0)
+    std::fs::metadata(p)
+        .map(|m| m.permissions().mode() & 0o777)
+        .unwrap_or(0)
 }
