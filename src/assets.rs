@@ -172,7 +172,9 @@ pub fn parse_toml<T: DeserializeOwned>(file: &str, text: &str) -> Result<T, Asse
         let line = e
             .span()
             .map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1);
-        let msg = e.message().replace('\n', " ").trim().to_string();
+        // One line, and no control characters from the file reach a terminal or log.
+        let msg: String = e.message().chars().map(|c| if c.is_control() { ' ' } else { c }).collect();
+        let msg = msg.trim().to_string();
         match line {
             Some(l) => AssetError::new(format!("{file}:{l}"), None, msg),
             None => AssetError::new(file, None, msg),

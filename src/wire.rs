@@ -236,10 +236,15 @@ fn decode_raw<T: serde::de::DeserializeOwned>(bytes: &[u8]) -> Result<T, DecodeE
     Ok(v)
 }
 
+/// One line of at most 200 bytes (cut at a character boundary), without
+/// control characters (the text may echo what a peer sent).
 fn one_line(s: &str) -> String {
-    let mut s = s.replace(['\n', '\r'], " ");
-    s.truncate(200);
-    s
+    let s: String = s.chars().map(|c| if c.is_control() { ' ' } else { c }).collect();
+    let mut end = s.len().min(200);
+    while !s.is_char_boundary(end) {
+        end -= 1;
+    }
+    s[..end].to_string()
 }
 
 fn text(field: &str, s: &str) -> Result<(), DecodeError> {
@@ -464,6 +469,13 @@ mod tests {
                 let _ = decode_shim(&b[..n]);
             }
         }
+    }
+
+    #[test]
+    fn error_text_is_cut_at_a_character_boundary() {
+        let long = "é".repeat(150);
+        let cut = one_line(&format!("x{long}\r\n"));
+        assert!(cut.len() <= 200 && !cut.contains('\n') && !cut.contains('\r'));
     }
 
     #[test]
