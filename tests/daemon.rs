@@ -107,6 +107,27 @@ fn game(personality: &str, profile: &str, seed: u64) -> ((f64, f64, f64), usize)
         }) => assert!(p == personality && pr == profile),
         other => panic!("first record {other:?}"),
     }
+    // The simulator knows the truth: how well did the estimator recover
+    // what the user showed?
+    let truth: Vec<serde_json::Value> = std::fs::read_to_string(rig.tmp.path("truth.jsonl"))
+        .unwrap_or_default()
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect();
+    let (mut gaze_ok, mut smile_ok) = (0, 0);
+    for (i, (state, ..)) in qs.iter().enumerate() {
+        let t = truth
+            .iter()
+            .find(|t| t["question"].as_u64() == Some(i as u64))
+            .expect("truth for every question");
+        gaze_ok += (t["gaze"].as_str() == Some(state.gaze.label())) as u32;
+        smile_ok += (t["smile"].as_str() == Some(state.smile.label())) as u32;
+    }
+    eprintln!("{personality}/{profile}: estimator recovered gaze {gaze_ok}/8, smile {smile_ok}/8");
+    assert!(
+        gaze_ok >= 6 && smile_ok >= 6,
+        "{personality}/{profile}: gaze {gaze_ok}/8, smile {smile_ok}/8"
+    );
     // The caregiver's picture of the session.
     let svg = rig.tmp.path("session.svg");
     let o = std::process::Command::new(bin())
