@@ -40,13 +40,20 @@ impl fmt::Display for AssetError {
 impl std::error::Error for AssetError {}
 
 impl AssetError {
+    /// An error; control characters (which a file could use to rewrite a
+    /// terminal line or forge a log line) become spaces.
     pub fn new(file: impl Into<String>, field: Option<String>, message: impl Into<String>) -> Self {
         AssetError {
-            file: file.into(),
-            field,
-            message: message.into(),
+            file: printable(&file.into()),
+            field: field.map(|f| printable(&f)),
+            message: printable(&message.into()),
         }
     }
+}
+
+/// `s` with control characters replaced by spaces.
+pub fn printable(s: &str) -> String {
+    s.chars().map(|c| if c.is_control() { ' ' } else { c }).collect()
 }
 
 /// Collects validation problems for one file; the first one is reported.

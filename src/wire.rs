@@ -222,18 +222,25 @@ fn decode_raw<T: serde::de::DeserializeOwned>(bytes: &[u8]) -> Result<T, DecodeE
     if bytes.len() > MAX_MESSAGE_BYTES {
         return Err(DecodeError::TooLarge(bytes.len()));
     }
+    // First into a dynamic value (depth-limited), so the shape the protocol
+    // promises can be enforced: a map whose `type` is a string. serde's
+    // tagged enums alone would also take an array, or an integer `type`.
     let mut rest = bytes;
     let mut de = rmp_serde::Deserializer::new(&mut rest);
     de.set_max_depth(MAX_DEPTH);
-    let v =
-        T::deserialize(&mut de).map_err(|e| DecodeError::Malformed(one_line(&e.to_string())))?;
+    let value: rmpv::Value = serde::Deserialize::deserialize(&mut de)
+        .map_err(|e| DecodeError::Malformed(one_line(&e.to_string())))?;
     drop(de);
     if !rest.is_empty() {
-        return Err(DecodeError::Malformed(
-            "trailing bytes after the message".into(),
-        ));
+        return Err(DecodeError::Malformed("trailing bytes after the message".into()));
     }
-    Ok(v)
+    let Some(map) = value.as_map() else {
+        return Err(DecodeError::Malformed("not a map".into()));
+    };
+    if !map.iter().any(|(k, v)| k.as_str() == Some("type") && v.is_str()) {
+        return Err(DecodeError::Malformed("no string `type` key".into()));
+    }
+    rmpv::ext::from_value(value).map_err(|e| DecodeError::Malformed(one_line(&e.to_string())))
 }
 
 /// One line of at most 200 bytes (cut at a character boundary), without
