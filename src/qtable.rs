@@ -88,7 +88,7 @@ pub enum QTableError {
 impl fmt::Display for QTableError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            QTableError::Io(e) => write!(f, "cannot read: {e}"),
+            QTableError::Io(e) => write!(f, "cannot read: {}", crate::assets::printable(e)),
             QTableError::Empty => write!(f, "empty file, not a Q-table"),
             QTableError::TooLarge(n) => {
                 write!(f, "file is {n} bytes, over the {MAX_FILE_BYTES}-byte limit")
@@ -106,8 +106,14 @@ impl fmt::Display for QTableError {
                 f,
                 "checksum mismatch (stored {stored:08x}, computed {computed:08x}): file is corrupt"
             ),
-            QTableError::Payload(e) => write!(f, "malformed payload: {e}"),
-            QTableError::Schema(e) => write!(f, "state-space schema mismatch: {e}"),
+            QTableError::Payload(e) => {
+                write!(f, "malformed payload: {}", crate::assets::printable(e))
+            }
+            QTableError::Schema(e) => write!(
+                f,
+                "state-space schema mismatch: {}",
+                crate::assets::printable(e)
+            ),
             QTableError::ValueCount(n) => {
                 write!(f, "{n} values, expected {}", State::COUNT * Action::COUNT)
             }

@@ -1881,3 +1881,26 @@ fn regression_asset_errors_have_no_control_characters() {
     }
     assert!(bad.is_empty(), "control characters in errors: {bad:?}");
 }
+
+/// BUG (minor, same class as the one above; found by these tests): a
+/// Q-table whose schema labels hold control characters (the CRC is not a
+/// signature: anyone can write a valid one) gets an error that echoes them
+/// raw: `QTableError::Schema` (and `Payload`) carry file text unfiltered.
+/// Minimal input: the sample table with two bytes of the `robot` gaze
+/// label replaced by `\r` and ESC, CRC fixed up.
+#[test]
+fn bug_qtable_errors_echo_control_characters() {
+    let b = sample_qtable().to_bytes();
+    let i = b
+        .windows(5)
+        .position(|w| w == b"robot")
+        .expect("the gaze label");
+    let mut m = b.clone();
+    m[i + 1] = b'\r';
+    m[i + 2] = 0x1b;
+    fix_crc(&mut m);
+    let e = QTable::from_bytes(&m)
+        .expect_err("a schema mismatch")
+        .to_string();
+    assert_one_line("qtable schema", &e);
+}
