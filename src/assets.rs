@@ -53,7 +53,9 @@ impl AssetError {
 
 /// `s` with control characters replaced by spaces.
 pub fn printable(s: &str) -> String {
-    s.chars().map(|c| if c.is_control() { ' ' } else { c }).collect()
+    s.chars()
+        .map(|c| if c.is_control() { ' ' } else { c })
+        .collect()
 }
 
 /// Collects validation problems for one file; the first one is reported.
@@ -180,7 +182,11 @@ pub fn parse_toml<T: DeserializeOwned>(file: &str, text: &str) -> Result<T, Asse
             .span()
             .map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1);
         // One line, and no control characters from the file reach a terminal or log.
-        let msg: String = e.message().chars().map(|c| if c.is_control() { ' ' } else { c }).collect();
+        let msg: String = e
+            .message()
+            .chars()
+            .map(|c| if c.is_control() { ' ' } else { c })
+            .collect();
         let msg = msg.trim().to_string();
         match line {
             Some(l) => AssetError::new(format!("{file}:{l}"), None, msg),

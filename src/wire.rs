@@ -232,12 +232,17 @@ fn decode_raw<T: serde::de::DeserializeOwned>(bytes: &[u8]) -> Result<T, DecodeE
         .map_err(|e| DecodeError::Malformed(one_line(&e.to_string())))?;
     drop(de);
     if !rest.is_empty() {
-        return Err(DecodeError::Malformed("trailing bytes after the message".into()));
+        return Err(DecodeError::Malformed(
+            "trailing bytes after the message".into(),
+        ));
     }
     let Some(map) = value.as_map() else {
         return Err(DecodeError::Malformed("not a map".into()));
     };
-    if !map.iter().any(|(k, v)| k.as_str() == Some("type") && v.is_str()) {
+    if !map
+        .iter()
+        .any(|(k, v)| k.as_str() == Some("type") && v.is_str())
+    {
         return Err(DecodeError::Malformed("no string `type` key".into()));
     }
     rmpv::ext::from_value(value).map_err(|e| DecodeError::Malformed(one_line(&e.to_string())))
@@ -246,7 +251,10 @@ fn decode_raw<T: serde::de::DeserializeOwned>(bytes: &[u8]) -> Result<T, DecodeE
 /// One line of at most 200 bytes (cut at a character boundary), without
 /// control characters (the text may echo what a peer sent).
 fn one_line(s: &str) -> String {
-    let s: String = s.chars().map(|c| if c.is_control() { ' ' } else { c }).collect();
+    let s: String = s
+        .chars()
+        .map(|c| if c.is_control() { ' ' } else { c })
+        .collect();
     let mut end = s.len().min(200);
     while !s.is_char_boundary(end) {
         end -= 1;
