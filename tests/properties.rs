@@ -1635,7 +1635,7 @@ fn fuzz_seeds_are_valid_inputs() {
         seeds.push(("wire_daemon", format!("small-{i}"), encode(&m)));
     }
     // Perception: [config byte] then [ctrl][aux][value] records (see
-    // fuzz/fuzz_targets/perception.rs); key index 7 + field, aux & 15 = id 1.
+    // tests/fuzz/fuzz_targets/perception.rs); key index 7 + field, aux & 15 = id 1.
     let mut stream = vec![0u8];
     let push = |stream: &mut Vec<u8>, ctrl: u8, aux: u8, v: Value| {
         stream.push(ctrl);
@@ -1732,7 +1732,7 @@ fn fuzz_seeds_are_valid_inputs() {
     }
     // Answers: [pick byte: recipe (bit 0, in builtin_ids order), language
     // (bit 1), question (the rest)] then `|`-separated phrases (see
-    // fuzz/fuzz_targets/answer.rs): every option phrase, numbers, yes/no.
+    // tests/fuzz/fuzz_targets/answer.rs): every option phrase, numbers, yes/no.
     let ids = Recipe::builtin_ids();
     for (ri, id) in ids.iter().enumerate().take(2) {
         let r = Recipe::builtin(id).unwrap().unwrap();
