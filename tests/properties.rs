@@ -1769,8 +1769,8 @@ fn fuzz_seeds_are_valid_inputs() {
 
 // ---- bugs found by these tests and the fuzzers ----------------------------------------
 //
-// Each was reported with its minimal input and fixed in src/ (91d8512 and
-// the change after it); these keep them fixed.
+// Each was reported with its minimal input and fixed in src/ (91d8512,
+// 1aba44b, 0dec635); these keep them fixed.
 
 /// Fixed in 91d8512 (found by these tests and the wire fuzzers):
 /// `wire::one_line` cut the decoder's error text with
@@ -1808,7 +1808,7 @@ fn regression_wire_error_cut_inside_a_character() {
 /// `type` key", anything else a DecodeError): serde's internally tagged
 /// enums alone also take a msgpack array (tag first, fields by position),
 /// an integer `type` (the variant index) and a bin `type`; these were
-/// accepted until the change after 91d8512.
+/// accepted until 1aba44b.
 #[test]
 fn regression_wire_refuses_messages_that_are_not_a_map_with_a_string_type() {
     let heartbeat = |tag: Value| {
@@ -1853,7 +1853,7 @@ fn regression_wire_refuses_messages_that_are_not_a_map_with_a_string_type() {
 
 /// "One-line errors": a TOML key or a config value holding a carriage
 /// return or an escape sequence was echoed raw in the error (TOML keys until
-/// 91d8512, `Endpoint::parse` values until the change after it), so a file
+/// 91d8512, `Endpoint::parse` values until 1aba44b), so a file
 /// could rewrite the caregiver's terminal line or forge a log line.
 #[test]
 fn regression_asset_errors_have_no_control_characters() {
@@ -1882,14 +1882,14 @@ fn regression_asset_errors_have_no_control_characters() {
     assert!(bad.is_empty(), "control characters in errors: {bad:?}");
 }
 
-/// BUG (minor, same class as the one above; found by these tests): a
+/// Same class as the one above, fixed in 0dec635 (found by these tests): a
 /// Q-table whose schema labels hold control characters (the CRC is not a
-/// signature: anyone can write a valid one) gets an error that echoes them
-/// raw: `QTableError::Schema` (and `Payload`) carry file text unfiltered.
+/// signature: anyone can write a valid one) got an error that echoed them
+/// raw (`QTableError::Schema` and `Payload` carried file text unfiltered).
 /// Minimal input: the sample table with two bytes of the `robot` gaze
 /// label replaced by `\r` and ESC, CRC fixed up.
 #[test]
-fn bug_qtable_errors_echo_control_characters() {
+fn regression_qtable_errors_have_no_control_characters() {
     let b = sample_qtable().to_bytes();
     let i = b
         .windows(5)

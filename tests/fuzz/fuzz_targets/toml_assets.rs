@@ -4,12 +4,12 @@
 //! size-limited reader) via one file per process under /dev/shm, so nothing
 //! is leaked per input (`Source::Builtin` wants a `&'static str`).
 //!
-//! Checked: no panic, every error is one line.
+//! Checked: no panic, every error is one printable line (no control
+//! characters).
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
 
-mod known_bugs;
 use sar_adapt::assets::Source;
 use sar_adapt::engagement::EngagementParams;
 use sar_adapt::personality::PersonalityProfile;
@@ -31,13 +31,13 @@ fn path() -> &'static PathBuf {
     })
 }
 
-fn one_line<T>(r: Result<T, sar_adapt::assets::AssetError>) {
+fn printable_line<T>(r: Result<T, sar_adapt::assets::AssetError>) {
     if let Err(e) = r {
         let s = e.to_string();
-        assert!(!s.contains('\n'), "multi-line error: {s:?}");
-        if !known_bugs::carriage_return_in_error(&s) {
-            assert!(!s.contains('\r'), "carriage return in error: {s:?}");
-        }
+        assert!(
+            !s.chars().any(char::is_control),
+            "not one printable line: {s:?}"
+        );
     }
 }
 
@@ -52,10 +52,10 @@ fuzz_target!(|data: &[u8]| {
     std::fs::write(p, rest).expect("write the fuzz input file");
     let source = Source::Path(p.clone());
     match pick % 5 {
-        0 => one_line(UserModel::load(&source)),
-        1 => one_line(Reward::load(&source)),
-        2 => one_line(EngagementParams::load(&source)),
-        3 => one_line(PersonalityProfile::load(&source)),
-        _ => one_line(Recipe::load(&source)),
+        0 => printable_line(UserModel::load(&source)),
+        1 => printable_line(Reward::load(&source)),
+        2 => printable_line(EngagementParams::load(&source)),
+        3 => printable_line(PersonalityProfile::load(&source)),
+        _ => printable_line(Recipe::load(&source)),
     }
 });

@@ -1,11 +1,10 @@
 //! The daemon config loader (`Config::from_str_over_defaults`) on any UTF-8
-//! text: no panic, every error one line, and an accepted config passes its
-//! own check.
+//! text: no panic, every error one printable line (no control characters),
+//! and an accepted config passes its own check.
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
 
-mod known_bugs;
 use sar_adapt::config::Config;
 
 fuzz_target!(|data: &[u8]| {
@@ -18,10 +17,10 @@ fuzz_target!(|data: &[u8]| {
             .expect("an accepted config must pass its check"),
         Err(e) => {
             let s = e.to_string();
-            assert!(!s.contains('\n'), "multi-line error: {s:?}");
-            if !known_bugs::carriage_return_in_error(&s) {
-                assert!(!s.contains('\r'), "carriage return in error: {s:?}");
-            }
+            assert!(
+                !s.chars().any(char::is_control),
+                "not one printable line: {s:?}"
+            );
         }
     }
 });
