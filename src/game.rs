@@ -17,7 +17,7 @@
 //!
 //! Every robot command has an id; the game waits for the reply of the
 //! utterance it is speaking (or `command_timeout`) before the next step.
-//! When the robot is lost (the shim stops answering) the game pauses; when
+//! When the robot is lost (the shim stops heartbeating) the game pauses; when
 //! it is back it says so and repeats the interrupted step; after
 //! `pause_timeout` it ends the session cleanly.
 

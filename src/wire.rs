@@ -22,9 +22,11 @@
 //! # Session
 //!
 //! The shim sends `hello` when it starts and every time it reconnects; the
-//! daemon answers with its own `hello`. Both send `heartbeat` every 0.5 s.
-//! A side that hears nothing for 3 s (configurable) treats the other as
-//! lost: the daemon pauses the game and resumes when messages flow again.
+//! daemon answers with its own `hello`. Both send `heartbeat` every 0.5 s;
+//! the shim only while it has NAOqi, so its heartbeat means "the robot can
+//! act". A daemon that hears no shim `heartbeat` or `hello` for 3 s
+//! (configurable; events and replies do not count) treats the robot as
+//! lost: it pauses the game and resumes it on the shim's next `hello`.
 //! A `hello` with another `protocol` number is refused (logged, counted).
 //!
 //! Every command carries an `id`; the shim answers each with one `reply`

@@ -469,7 +469,7 @@ fn a_restarted_shim_is_noticed_and_the_game_resumes() {
     assert!(
         wait_for(Duration::from_secs(5), || rig
             .log()
-            .contains("robot lost: no message")),
+            .contains("robot lost: no heartbeat")),
         "{}",
         rig.log()
     );

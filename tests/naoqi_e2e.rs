@@ -225,6 +225,11 @@ impl Drop for Robot {
 
 impl Robot {
     fn start(name: &str, personality: &str, seed: u64) -> Robot {
+        Robot::start_with(name, personality, seed, "")
+    }
+
+    /// `start` with more daemon config (whole TOML tables the base lacks).
+    fn start_with(name: &str, personality: &str, seed: u64, extra_cfg: &str) -> Robot {
         python();
         let tmp = Tmp::new(name);
         let mut r = Robot {
@@ -252,10 +257,10 @@ impl Robot {
         let cfg = r.tmp.path("config.toml");
         std::fs::write(
             &cfg,
-            "[daemon]\nqtable_poll_s = 0.5\nstats_interval_s = 5\n\
+            format!("[daemon]\nqtable_poll_s = 0.5\nstats_interval_s = 5\n\
              [session]\nstart = \"immediately\"\nstart_delay_s = 0.5\nbetween_sessions_s = 1\npause_timeout_s = 300\n\
-             [game]\nanswer_timeout_s = 45\nready_timeout_s = 45\ncommand_timeout_s = 60\n",
-        )
+             [game]\nanswer_timeout_s = 45\nready_timeout_s = 45\ncommand_timeout_s = 60\n{extra_cfg}",
+        ))
         .unwrap();
         let daemon = Command::new(bin())
             .args(["run", "--config", cfg.to_str().unwrap()])
@@ -1060,7 +1065,15 @@ fn a_whole_game_for_each_personality_through_naoqi() {
 #[test]
 fn naoqi_restarts_mid_game_and_the_shim_reconnects() {
     python();
-    let mut r = Robot::start("qnaoqi", "extrovert", 31);
+    // A shim timeout (1.5 s real) well inside the answer timeout (45 s of
+    // game time at 15x: 3 s), so that a question whose `say` failed as
+    // NAOqi went down is paused before it could time out.
+    let mut r = Robot::start_with(
+        "qnaoqi",
+        "extrovert",
+        31,
+        "[endpoints]\nshim_timeout_s = 1.5\n",
+    );
     assert!(
         wait_for(Duration::from_secs(60), || r.questions().len() >= 2),
         "no questions:\n{}",
@@ -1068,10 +1081,19 @@ fn naoqi_restarts_mid_game_and_the_shim_reconnects() {
     );
     let url = r.url.clone();
     Robot::kill(&mut r.fake);
-    std::thread::sleep(Duration::from_millis(300));
+    // NAOqi stays down until the daemon has paused: the shim, cut off,
+    // stops heartbeating, and the daemon must pause the game rather than
+    // run on through commands that all fail.
+    assert!(
+        wait_for(Duration::from_secs(10), || r
+            .daemon_log()
+            .contains("robot lost: no heartbeat")),
+        "NAOqi down, but the daemon did not pause:\n{}",
+        r.logs()
+    );
     r.start_fake(Some(&url));
     r.wait_daemon(Duration::from_secs(120));
-    assert_complete(&r, "extrovert");
+    let qs = assert_complete(&r, "extrovert");
     let calls = r.calls(2);
     let subscribed: BTreeSet<(String, String)> = calls
         .iter()
@@ -1098,19 +1120,39 @@ fn naoqi_restarts_mid_game_and_the_shim_reconnects() {
             r.logs()
         );
     }
-    assert!(
-        calls.iter().any(|c| c["method"] == "say"),
-        "the game went on with the new NAOqi"
-    );
     let shim = r.read("shim1.log");
     assert!(
         shim.contains("NAOqi connection lost") && shim.matches("connected to NAOqi").count() >= 2,
         "{}",
         r.logs()
     );
-    // Heartbeats went on meanwhile: the daemon never lost the robot.
-    assert!(!r.daemon_log().contains("robot lost:"), "{}", r.logs());
-    assert_eq!(read_json(&r.tmp.path("summary.json"))["robot_lost"], 0);
+    // Paused once, and the new NAOqi's first words are the personality's
+    // "welcome back" (the game resumed where it was, it did not restart).
+    assert_eq!(
+        read_json(&r.tmp.path("summary.json"))["robot_lost"],
+        1,
+        "{}",
+        r.logs()
+    );
+    let p = Personality::load("extrovert");
+    let resumed: Vec<String> = ["it", "en"]
+        .iter()
+        .flat_map(|l| p.toml["stages"]["resumed"][*l].as_array().unwrap().clone())
+        .map(|v| v.as_str().unwrap().to_string())
+        .collect();
+    let said = says(&calls);
+    assert!(
+        said.first().is_some_and(|s| resumed.contains(&s.text)),
+        "first words after the restart: {:?}\n{}",
+        said.first().map(|s| &s.text),
+        r.logs()
+    );
+    // Nothing was lost to the outage: the person answered every question
+    // (the one interrupted was asked again), none timed out.
+    for q in &qs {
+        assert_eq!(q["answer"]["timed_out"], false, "{q}\n{}", r.logs());
+        assert!(!q["answer"]["heard"].is_null(), "{q}\n{}", r.logs());
+    }
     r.stop_shim();
     r.stop_fake();
 }
@@ -1128,7 +1170,7 @@ fn a_restarted_shim_is_noticed_and_the_game_resumes() {
     assert!(
         wait_for(Duration::from_secs(10), || r
             .daemon_log()
-            .contains("robot lost: no message")),
+            .contains("robot lost: no heartbeat")),
         "{}",
         r.logs()
     );

@@ -795,7 +795,7 @@ fn shim_restarts(len: &Len) -> Row {
     let mut notice = Vec::new();
     for i in 1..=len.shim_kills {
         std::thread::sleep(Duration::from_secs_f64(0.3 + 0.7 * rng.f64()));
-        let lost_before = rig.log().matches("robot lost: no message").count();
+        let lost_before = rig.log().matches("robot lost: no heartbeat").count();
         let connected_before = rig.log().matches("robot connected").count();
         let in_game = !rig
             .session_files()
@@ -805,7 +805,7 @@ fn shim_restarts(len: &Len) -> Row {
         let k = Instant::now();
         kill(&mut sim);
         let noticed = wait_for(Duration::from_secs(3), || {
-            rig.log().matches("robot lost: no message").count() > lost_before
+            rig.log().matches("robot lost: no heartbeat").count() > lost_before
         });
         let took = k.elapsed().as_secs_f64();
         assert!(

@@ -86,7 +86,11 @@ What it does
   a shim that cannot reach NAOqi yet stays silent about it, so the daemon
   does not start or resume a game on a robot that cannot speak (it keeps
   sending its own hello until the shim answers). Heartbeat every
-  --heartbeat seconds from the start, whether or not NAOqi is there.
+  --heartbeat seconds while it is connected to NAOqi, and only then: a
+  heartbeat means "the shim is running and the robot can act", so a shim
+  cut off from NAOqi falls silent, the daemon pauses the game within its
+  shim timeout, and the game resumes on the shim's hello after the
+  reconnection (instead of running on through commands that all fail).
 - NAOqi gone (disconnected, or calls fail): it reconnects with a backoff
   from 0.5 s doubling to 10 s, subscribes everything again, and fails the
   commands that were running. The daemon gone: libzmq reconnects by
@@ -681,8 +685,9 @@ class Shim(object):
         while not self.stop.is_set():
             now = monotonic()
             if now >= next_hb:
-                self.hb_seq += 1
-                self.send_control({"type": "heartbeat", "seq": self.hb_seq, "ts": time.time()})
+                if self.robot.connected():  # the heartbeat says "the robot can act"
+                    self.hb_seq += 1
+                    self.send_control({"type": "heartbeat", "seq": self.hb_seq, "ts": time.time()})
                 next_hb += period
                 if next_hb < now:
                     next_hb = now + period

@@ -6,7 +6,7 @@
 //! 1. drains the queues filled by the socket tasks (control first, then at
 //!    most `max_events_per_tick` events): hello, heartbeats, replies,
 //!    ALMemory events (perception, speech, caregiver choices);
-//! 2. notices a lost robot (no message for `shim_timeout_s`) and pauses;
+//! 2. notices a lost robot (no shim heartbeat for `shim_timeout_s`) and pauses;
 //! 3. samples perception, starts a session when its condition holds, and
 //!    advances the [`crate::game::Game`];
 //! 4. queues the game's commands and records without blocking;
@@ -415,7 +415,6 @@ impl Shell {
     /// One incoming message.
     fn handle(&mut self, m: ShimMessage, effects: &mut Vec<Effect>) {
         let now = self.now();
-        self.last_seen = now;
         match m {
             ShimMessage::Hello {
                 protocol,
@@ -427,6 +426,7 @@ impl Shell {
                     error!("shim `{software}` speaks protocol {protocol}, this daemon {PROTOCOL_VERSION}: ignoring it");
                     return;
                 }
+                self.last_seen = now;
                 self.tablet = capabilities.iter().any(|c| c == "tablet");
                 if !self.link_up {
                     info!(
@@ -439,7 +439,12 @@ impl Shell {
                     effects.extend(g.on_link(true, &mut ctx!(self, now)));
                 }
             }
-            ShimMessage::Heartbeat { .. } => {}
+            // Liveness is the shim's hello and heartbeat only: the shim
+            // sends them while NAOqi is reachable and falls silent when it
+            // is not, so a NAOqi outage pauses the game like a dead shim
+            // does. Replies and events do not count: a shim cut off from
+            // NAOqi still answers every command at once, with an error.
+            ShimMessage::Heartbeat { .. } => self.last_seen = now,
             ShimMessage::Reply {
                 id,
                 ok,
@@ -524,7 +529,7 @@ impl Shell {
             self.link_up = false;
             self.summary.robot_lost += 1;
             warn!(
-                "robot lost: no message from the shim for {:.1} s",
+                "robot lost: no heartbeat from the shim for {:.1} s (the shim is down or cannot reach NAOqi)",
                 now.saturating_sub(self.last_seen).as_secs_f64()
             );
             if let Some(g) = self.game.as_mut() {

@@ -167,11 +167,13 @@ def main():
         run(daemon, d, py, url, shim)
         fake.send_signal(signal.SIGKILL)
         fake.wait()
-        # NAOqi gone: the shim keeps heartbeating and answers commands.
+        # NAOqi gone: the shim stops heartbeating (its heartbeat means "the
+        # robot can act") but keeps answering commands, with errors.
+        time.sleep(1.0)  # the shim notices within a poll or two
         daemon.drain()
         daemon.pump(2.0)
         hbs = [m for m in daemon.drain() if m.get("type") == "heartbeat"]
-        check("heartbeats go on while NAOqi is down", len(hbs) >= 3, "%d heartbeats in 2 s" % len(hbs))
+        check("no heartbeats while NAOqi is down", len(hbs) == 0, "%d heartbeats in 2 s" % len(hbs))
         daemon.send({"type": "say", "id": 300, "text": "nessuno?", "language": "Italian",
                      "volume": 80, "speed": 100, "pitch": 100})
         r = daemon.wait_for(reply_for(300), 3)
@@ -184,6 +186,8 @@ def main():
         check("fake Pepper restarted on the same port", url2 == url, "%s != %s" % (url2, url))
         h = daemon.wait_for(lambda m: m.get("type") == "hello" and "tablet" in m.get("capabilities", []), 20)
         check("after NAOqi came back: hello with the tablet capability", h is not None, "no hello")
+        hb = daemon.wait_for(lambda m: m.get("type") == "heartbeat", 2)
+        check("heartbeats again once NAOqi is back", hb is not None, "none in 2 s")
         c2 = calls(os.path.join(d, "fake2.calls.jsonl"))
         subs = set((c["service"], c["method"]) for c in c2)
         check("re-subscribed after the NAOqi restart",
