@@ -2,7 +2,9 @@
 //!
 //! `<qtable_dir>/healthy.qtable` and `mci.qtable` are checked every
 //! `qtable_poll_s` (and on SIGHUP). A file whose size, modification time,
-//! status-change time or inode changed is read (size-limited) and fully
+//! status-change time, inode or bytes changed (a table-sized file is read
+//! and checksummed at each poll, so no timestamp granularity can hide a
+//! copy) is read (size-limited) and fully
 //! checked; a valid table is swapped in between ticks, an invalid one
 //! (partial copy, corrupt, mismatched) is refused with an error naming the
 //! file and the reason, and the table in force stays. A file is only
@@ -35,16 +37,23 @@ pub fn builtin(p: Profile) -> Option<QTable> {
     .ok()
 }
 
-/// What tells a changed file: size, modification time, inode, and the
+/// Files up to this size are checksummed at every poll (a real table is
+/// about 1.6 KB; reading it from the page cache costs microseconds).
+/// Larger ones, which are refused anyway, are told by their metadata.
+const CONTENT_CHECK_BYTES: u64 = 64 * 1024;
+
+/// What tells a changed file: size, modification time, inode, the
 /// status-change time, which no copy can set back (`cp -p` and `rsync -t`
 /// keep the source's mtime, so a same-sized table copied in place would
-/// otherwise go unnoticed).
+/// otherwise go unnoticed), and the CRC-32 of the bytes, for kernels whose
+/// coarse timestamps give two copies within one clock tick the same ctime.
 #[derive(Debug, Clone, PartialEq)]
 struct Signature {
     len: u64,
     mtime: Option<SystemTime>,
     ino: u64,
     ctime: (i64, i64),
+    content: Option<u32>,
 }
 
 fn signature(path: &Path) -> Option<Signature> {
@@ -56,11 +65,19 @@ fn signature(path: &Path) -> Option<Signature> {
     };
     #[cfg(not(unix))]
     let (ino, ctime) = (0, (0, 0));
+    let content = if m.len() <= CONTENT_CHECK_BYTES {
+        crate::assets::read_bytes_limited(path, CONTENT_CHECK_BYTES)
+            .ok()
+            .map(|b| crc32fast::hash(&b))
+    } else {
+        None
+    };
     Some(Signature {
         len: m.len(),
         mtime: m.modified().ok(),
         ino,
         ctime,
+        content,
     })
 }
 
@@ -195,5 +212,62 @@ impl Tables {
             }
         }
         out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tmp(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("sar-qwatch-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    #[test]
+    fn the_signature_tells_same_size_copies_apart_by_their_bytes() {
+        let d = tmp("sig");
+        let p = d.join("healthy.qtable");
+        std::fs::write(&p, BUILTIN_HEALTHY).unwrap();
+        let a = signature(&p).unwrap();
+        let mut other = BUILTIN_HEALTHY.to_vec();
+        let last = other.len() - 1;
+        other[last] ^= 1;
+        std::fs::write(&p, &other).unwrap();
+        let b = signature(&p).unwrap();
+        assert_eq!(a.len, b.len);
+        // Whatever the timestamps say, the bytes differ.
+        assert_ne!(a.content, b.content);
+        assert_eq!(b.content, Some(crc32fast::hash(&other)));
+        let _ = std::fs::remove_dir_all(&d);
+    }
+
+    #[test]
+    fn a_poll_loads_a_new_table_and_refuses_a_corrupt_one_once() {
+        let d = tmp("poll");
+        std::fs::write(d.join("healthy.qtable"), BUILTIN_HEALTHY).unwrap();
+        std::fs::write(d.join("mci.qtable"), BUILTIN_MCI).unwrap();
+        let mut t = Tables::load(&d);
+        assert_eq!(t.poll(false), PollOutcome::default());
+        // The MCI table copied over the healthy one: a different valid table.
+        std::fs::write(d.join("healthy.qtable"), BUILTIN_MCI).unwrap();
+        assert_eq!(t.poll(false).loaded, 1);
+        assert_eq!(
+            t.get(Profile::Healthy).crc,
+            builtin(Profile::Mci).unwrap().checksum()
+        );
+        // A corrupt copy is refused once, and the table in force stays.
+        let mut bad = BUILTIN_HEALTHY.to_vec();
+        bad[20] ^= 0xff;
+        std::fs::write(d.join("healthy.qtable"), &bad).unwrap();
+        assert_eq!(t.poll(false).refused, 1);
+        assert_eq!(t.poll(false), PollOutcome::default());
+        assert_eq!(
+            t.get(Profile::Healthy).crc,
+            builtin(Profile::Mci).unwrap().checksum()
+        );
+        let _ = std::fs::remove_dir_all(&d);
     }
 }
