@@ -335,7 +335,6 @@ fn malformed_messages_are_counted_and_dropped_while_the_game_goes_on() {
             ("ts", f64::NAN.into()),
         ]))],
         vec![mp(map(vec![("type", "launch_missiles".into())]))],
-        vec![vec![0x90; 70_000]],
         vec![b"a".to_vec(), b"b".to_vec()],
     ];
     let n_bad = bad_frames.len() as u64;
@@ -376,6 +375,9 @@ fn malformed_messages_are_counted_and_dropped_while_the_game_goes_on() {
     all.extend(ignored);
     // The long id frame exceeds 10 kB but stays under the message limit.
     send_raw(&rig.events(), all);
+    // A frame over the 64 KiB limit: the gate closes that connection at
+    // the frame's header (counted), so it goes on a connection of its own.
+    send_raw(&rig.events(), vec![vec![vec![0x90; 70_000]]]);
     let status = wait_exit(&mut rig.daemon, Duration::from_secs(90));
     let _ = wait_exit(&mut sim, Duration::from_secs(5));
     assert!(status.is_some_and(|s| s.success()), "{}", rig.log());
@@ -387,6 +389,7 @@ fn malformed_messages_are_counted_and_dropped_while_the_game_goes_on() {
         s["events_rejected"].as_u64().unwrap_or(0),
     );
     assert!(bad >= n_bad, "bad {bad} < {n_bad}: {s}");
+    assert_eq!(s["connections_rejected"].as_u64(), Some(1), "{s}");
     assert!(
         bad + rejected >= n_bad + n_rejected,
         "bad {bad} + rejected {rejected}: {s}"

@@ -1,10 +1,14 @@
 //! The daemon's sockets: two ZeroMQ pipes, both bound here (see
-//! [`crate::wire`]). A reader task decodes incoming messages off the loop
+//! [`crate::wire`]), each behind a [`gate`](super::gate) that owns the
+//! configured endpoint and checks the ZMTP framing before the zeromq crate
+//! sees a byte (the zeromq sockets themselves listen on ipc sockets in a
+//! private directory). A reader task decodes incoming messages off the loop
 //! into two bounded queues (control: hello, heartbeat, reply; events:
 //! ALMemory), so a flood of events can never crowd out a reply, and a
 //! writer task sends commands; the loop only ever does non-blocking
 //! queue operations. Everything dropped is counted.
 
+use super::gate::{Gate, GateCounters};
 use crate::config::Endpoint;
 use crate::wire::{self, ShimMessage};
 use log::warn;
@@ -49,7 +53,9 @@ pub struct Link {
     pub events: mpsc::Receiver<ShimMessage>,
     outbound: mpsc::Sender<Vec<u8>>,
     pub counters: Arc<LinkCounters>,
+    pub gate: Arc<GateCounters>,
     tasks: Vec<tokio::task::JoinHandle<()>>,
+    gates: Vec<Gate>,
     ipc_paths: Vec<std::path::PathBuf>,
 }
 
@@ -69,6 +75,13 @@ fn prepare_ipc(ep: &Endpoint) -> Result<Option<std::path::PathBuf>, String> {
     Ok(None)
 }
 
+fn prepare_ipc_path(ep: &Endpoint) -> Option<std::path::PathBuf> {
+    match ep {
+        Endpoint::Ipc(p) => Some(p.clone()),
+        Endpoint::Tcp { .. } => None,
+    }
+}
+
 fn restrict(path: &Option<std::path::PathBuf>) {
     #[cfg(unix)]
     if let Some(p) = path {
@@ -77,25 +90,52 @@ fn restrict(path: &Option<std::path::PathBuf>) {
     }
 }
 
+/// The zeromq crate's own socket for `name`, in `dir` (made 0700).
+fn internal(dir: &std::path::Path, name: &str) -> Result<Endpoint, String> {
+    let p = dir.join(format!("{name}.sock"));
+    // sun_path holds 108 bytes with its terminating NUL.
+    if p.as_os_str().len() > 107 {
+        return Err(format!(
+            "runtime directory {} is too long a path for an ipc socket (at most 90 bytes)",
+            dir.display()
+        ));
+    }
+    let ep = Endpoint::Ipc(p);
+    prepare_ipc(&ep)?;
+    Ok(ep)
+}
+
 impl Link {
-    /// Binds both endpoints and starts the socket tasks.
+    /// Binds both endpoints (the zeromq sockets in `internal_dir`, the
+    /// gates on `events` and `commands`) and starts the socket tasks.
     pub async fn bind(
         events: &Endpoint,
         commands: &Endpoint,
+        internal_dir: &std::path::Path,
         event_queue: usize,
     ) -> Result<Link, String> {
         let ev_path = prepare_ipc(events)?;
         let cmd_path = prepare_ipc(commands)?;
+        let ev_inner = internal(internal_dir, "events")?;
+        let cmd_inner = internal(internal_dir, "commands")?;
         let mut pull = zeromq::PullSocket::new();
-        pull.bind(&events.zmq())
+        pull.bind(&ev_inner.zmq())
             .await
-            .map_err(|e| format!("cannot bind events endpoint {}: {e}", events.zmq()))?;
-        restrict(&ev_path);
+            .map_err(|e| format!("cannot bind {}: {e}", ev_inner.zmq()))?;
+        restrict(&prepare_ipc_path(&ev_inner));
         let mut push = zeromq::PushSocket::new();
-        push.bind(&commands.zmq())
+        push.bind(&cmd_inner.zmq())
             .await
-            .map_err(|e| format!("cannot bind commands endpoint {}: {e}", commands.zmq()))?;
-        restrict(&cmd_path);
+            .map_err(|e| format!("cannot bind {}: {e}", cmd_inner.zmq()))?;
+        restrict(&prepare_ipc_path(&cmd_inner));
+        let gate = Arc::new(GateCounters::default());
+        let mut gates = Vec::new();
+        for (public, inner) in [(events, &ev_inner), (commands, &cmd_inner)] {
+            let Endpoint::Ipc(inner) = inner else {
+                continue;
+            };
+            gates.push(Gate::listen(public, inner.clone(), gate.clone()).await?);
+        }
 
         let counters = Arc::new(LinkCounters::default());
         let (ctl_tx, control) = mpsc::channel(1024);
@@ -175,8 +215,18 @@ impl Link {
             events: events_rx,
             outbound: out_tx,
             counters,
+            gate,
             tasks: vec![reader, writer],
-            ipc_paths: [ev_path, cmd_path].into_iter().flatten().collect(),
+            gates,
+            ipc_paths: [
+                ev_path,
+                cmd_path,
+                prepare_ipc_path(&ev_inner),
+                prepare_ipc_path(&cmd_inner),
+            ]
+            .into_iter()
+            .flatten()
+            .collect(),
         })
     }
 
@@ -202,6 +252,9 @@ impl Link {
         tokio::time::sleep(Duration::from_millis(20)).await;
         for t in self.tasks.drain(..) {
             t.abort();
+        }
+        for g in self.gates.drain(..) {
+            g.close();
         }
         for p in &self.ipc_paths {
             let _ = std::fs::remove_file(p);

@@ -1,5 +1,5 @@
 //! The on-robot daemon (`sar-adapt run`): the imperative shell around the
-//! pure core. It owns the sockets ([`link`]), the clock, the files
+//! pure core. It owns the sockets ([`gate`], [`link`]), the clock, the files
 //! ([`records`], [`qwatch`]), the signals and systemd ([`notify`]); each
 //! tick of its fixed-rate loop:
 //!
@@ -18,6 +18,7 @@
 //! SIGHUP re-reads the Q-tables at once, and the personalities and recipe
 //! (applied from the next session).
 
+pub mod gate;
 pub mod link;
 pub mod notify;
 pub mod qwatch;
@@ -71,6 +72,10 @@ pub struct RunSummary {
     pub qtables_refused: u64,
     pub robot_lost: u64,
     pub command_timeouts: u64,
+    /// Connections the gate closed for breaking the ZMTP rules (oversized
+    /// frames, bad greetings, stalled handshakes) or refused (too many).
+    pub connections_rejected: u64,
+    pub connections_refused: u64,
 }
 
 /// Seconds since the Unix epoch.
@@ -289,7 +294,7 @@ async fn main_loop(cfg: Config, opts: RunOptions) -> Result<RunSummary, String> 
     };
     let tables = qwatch::Tables::load(&qdir);
     let writer = records::RecordWriter::start(state.join("sessions"));
-    let link = Link::bind(&ev, &cmd, cfg.daemon.event_queue).await?;
+    let link = Link::bind(&ev, &cmd, &runtime.join("zmq"), cfg.daemon.event_queue).await?;
     info!("listening: events {} commands {}", ev.zmq(), cmd.zmq());
     let mut notifier = notify::Notifier::from_env();
     notifier.send("READY=1\nSTATUS=waiting for the NAOqi shim");
@@ -700,7 +705,7 @@ impl Shell {
             info!(
                 "{}; {}",
                 self.loop_stats.period_line(),
-                counters_line(&self.link.counters, &self.summary)
+                counters_line(&self.link.counters, &self.link.gate, &self.summary)
             );
         }
     }
@@ -736,7 +741,7 @@ impl Shell {
             all.p99_ms,
             all.max_ms,
             work.p99_ms,
-            counters_line(&self.link.counters, &self.summary)
+            counters_line(&self.link.counters, &self.link.gate, &self.summary)
         );
         let mut summary = self.summary.clone();
         summary.ticks = self.loop_stats.ticks;
@@ -747,6 +752,8 @@ impl Shell {
         summary.messages = LinkCounters::get(&c.received);
         summary.bad_messages = c.bad();
         summary.events_dropped = LinkCounters::get(&c.events_dropped);
+        summary.connections_rejected = LinkCounters::get(&self.link.gate.rejected);
+        summary.connections_refused = LinkCounters::get(&self.link.gate.refused);
         summary.records_written = self
             .writer
             .counters
@@ -787,9 +794,9 @@ fn truncate(s: &str, n: usize) -> String {
     s.chars().take(n).collect()
 }
 
-fn counters_line(c: &LinkCounters, s: &RunSummary) -> String {
+fn counters_line(c: &LinkCounters, g: &gate::GateCounters, s: &RunSummary) -> String {
     format!(
-        "messages {} (bad {}, events dropped on a full queue {}, ignored {}, rejected {}), commands sent {} (unsent {}, dropped {}), sessions {}, robot lost {} times",
+        "messages {} (bad {}, events dropped on a full queue {}, ignored {}, rejected {}), commands sent {} (unsent {}, dropped {}), sessions {}, robot lost {} times, connections {} (closed by the gate {}, refused {})",
         LinkCounters::get(&c.received),
         c.bad(),
         LinkCounters::get(&c.events_dropped),
@@ -799,7 +806,10 @@ fn counters_line(c: &LinkCounters, s: &RunSummary) -> String {
         LinkCounters::get(&c.unsent),
         LinkCounters::get(&c.outbound_dropped),
         s.sessions,
-        s.robot_lost
+        s.robot_lost,
+        LinkCounters::get(&g.connections),
+        LinkCounters::get(&g.rejected),
+        LinkCounters::get(&g.refused)
     )
 }
 
