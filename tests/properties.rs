@@ -1479,10 +1479,6 @@ fn answers_from_random_phrases_are_options_or_none() {
     assert!(understood > 500, "only {understood} phrases understood");
 }
 
-// ---- fuzz seeds -------------------------------------------------------------------------
-
-/// The seed inputs of each fuzz target, checked here against the decoders
-/// they target; written under `$SAR_WRITE_FUZZ_SEEDS/<target>/` when set.
 // ---- the ZMTP gate ----------------------------------------------------------
 
 /// The bytes a ZMTP 3.0 NULL-mechanism PUSH peer sends first.
@@ -1573,6 +1569,10 @@ fn the_zmtp_gate_passes_real_streams_and_its_verdict_does_not_depend_on_the_spli
     assert!(refused > 1000, "mutations refused only {refused} times");
 }
 
+// ---- fuzz seeds -------------------------------------------------------------------------
+
+/// The seed inputs of each fuzz target, checked here against the decoders
+/// they target; written under `$SAR_WRITE_FUZZ_SEEDS/<target>/` when set.
 #[test]
 fn fuzz_seeds_are_valid_inputs() {
     let mut rng = Rng::seeded(0x5345_4544);
