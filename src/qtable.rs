@@ -74,15 +74,27 @@ pub enum QTableError {
     Io(String),
     Empty,
     TooLarge(u64),
-    Truncated { have: usize, need: usize },
+    Truncated {
+        have: usize,
+        need: usize,
+    },
     TrailingBytes(usize),
     BadMagic,
     UnsupportedVersion(u16),
-    Checksum { stored: u32, computed: u32 },
+    Checksum {
+        stored: u32,
+        computed: u32,
+    },
     Payload(String),
     Schema(String),
     ValueCount(usize),
-    NonFinite { state: usize, action: usize },
+    NonFinite {
+        state: usize,
+        action: usize,
+    },
+    /// Provenance no trainer writes: a hyperparameter out of range or NaN,
+    /// a name with control characters or too long.
+    Provenance(String),
 }
 
 impl fmt::Display for QTableError {
@@ -116,6 +128,9 @@ impl fmt::Display for QTableError {
             ),
             QTableError::ValueCount(n) => {
                 write!(f, "{n} values, expected {}", State::COUNT * Action::COUNT)
+            }
+            QTableError::Provenance(e) => {
+                write!(f, "provenance: {}", crate::assets::printable(e))
             }
             QTableError::NonFinite { state, action } => write!(
                 f,
@@ -239,6 +254,7 @@ impl QTable {
             return Err(QTableError::Schema(d));
         }
         check_values(&payload.values)?;
+        check_provenance(&payload.provenance)?;
         Ok(QTable {
             provenance: payload.provenance,
             values: payload.values,
@@ -271,6 +287,40 @@ impl QTable {
         let b = self.to_bytes();
         crc32fast::hash(&b[..b.len() - 4])
     }
+}
+
+/// The longest user-model or version name a file may carry.
+const MAX_NAME_BYTES: usize = 256;
+
+/// What the trainer could have written: rates in their ranges (as
+/// `TrainConfig::check` requires), names that print as they are.
+fn check_provenance(p: &Provenance) -> Result<(), QTableError> {
+    let h = &p.hyperparameters;
+    for (name, v, lo_open) in [
+        ("alpha", h.alpha, true),
+        ("gamma", h.gamma, false),
+        ("epsilon", h.epsilon, false),
+        ("epsilon_decay", h.epsilon_decay, true),
+    ] {
+        let ok = v.is_finite() && v <= 1.0 && if lo_open { v > 0.0 } else { v >= 0.0 };
+        if !ok {
+            return Err(QTableError::Provenance(format!(
+                "hyperparameter {name} = {v} is outside {}0, 1]",
+                if lo_open { "(" } else { "[" }
+            )));
+        }
+    }
+    for (name, v) in [
+        ("user_model", &p.user_model),
+        ("sar_adapt_version", &p.sar_adapt_version),
+    ] {
+        if v.len() > MAX_NAME_BYTES || v.chars().any(char::is_control) {
+            return Err(QTableError::Provenance(format!(
+                "{name} has control characters or is over {MAX_NAME_BYTES} bytes"
+            )));
+        }
+    }
+    Ok(())
 }
 
 fn check_values(values: &[f32]) -> Result<(), QTableError> {

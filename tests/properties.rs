@@ -1994,3 +1994,37 @@ fn regression_qtable_errors_have_no_control_characters() {
         .to_string();
     assert_one_line("qtable schema", &e);
 }
+
+/// Found by the `qtable` fuzz target (2026-12-13, session 2): a file with a
+/// valid CRC whose provenance said `epsilon: NaN` was accepted (and failed
+/// the target's write-and-reload equality, NaN != NaN). No trainer writes
+/// that; such a file is refused, as are names with control characters.
+#[test]
+fn regression_qtable_provenance_nan_or_control_characters() {
+    let good = QTable::from_bytes(&shipped_qtables()[0].1).expect("shipped table");
+    let mut cases = Vec::new();
+    for v in [f64::NAN, f64::INFINITY, -0.5, 1.5] {
+        let mut t = good.clone();
+        t.provenance.hyperparameters.epsilon = v;
+        cases.push(t);
+    }
+    let mut t = good.clone();
+    t.provenance.hyperparameters.alpha = 0.0;
+    cases.push(t);
+    let mut t = good.clone();
+    t.provenance.user_model = "mci\u{1b}[2J".into();
+    cases.push(t);
+    let mut t = good.clone();
+    t.provenance.sar_adapt_version = "9".repeat(300);
+    cases.push(t);
+    for t in cases {
+        let e = QTable::from_bytes(&t.to_bytes()).expect_err("refused");
+        let text = e.to_string();
+        assert!(text.starts_with("provenance: "), "{text}");
+        assert_one_line("qtable provenance", &text);
+    }
+    // The shipped tables themselves pass.
+    for (p, b) in shipped_qtables() {
+        QTable::from_bytes(&b).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+    }
+}
