@@ -2682,7 +2682,8 @@ fn socket_attacks(len: &Len) -> Row {
         "{}",
         brief(&s)
     );
-    assert!(u(&s, "bad_messages") >= a.garbage_frames, "{}", brief(&s));
+    // Each of those peers closed right after sending: nothing it sent is lost.
+    assert_eq!(u(&s, "bad_messages"), a.garbage_frames, "{}", brief(&s));
     assert!(u(&s, "connections_refused") >= 1, "{}", brief(&s));
     // The game went on to its end, the loop kept its rate, memory stayed small.
     let files = session_files(&tmp.path("state/sessions"));

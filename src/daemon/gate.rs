@@ -392,8 +392,25 @@ async fn accept_loop(
 trait Stream: AsyncRead + AsyncWrite + Unpin + Send {}
 impl<T: AsyncRead + AsyncWrite + Unpin + Send> Stream for T {}
 
+/// How long a peer that has closed its side gets for the daemon to read
+/// what it sent last.
+const DRAIN_TIMEOUT: Duration = Duration::from_secs(1);
+
+/// How the peer-to-daemon direction ended.
+enum UpEnd {
+    /// The peer closed (or its connection failed): its last bytes are on
+    /// their way, the daemon side is half-closed.
+    PeerDone,
+    /// The daemon side went away.
+    DaemonGone,
+}
+
 /// One connection: peer to daemon through the filter, daemon to peer as
-/// is; whichever side ends, both close. `Err` is a rule broken.
+/// is. `Err` is a rule broken (the connection is cut at once). When the
+/// peer closes, the daemon side is only half-closed and gets
+/// [`DRAIN_TIMEOUT`] to read the peer's last messages, as with a direct
+/// connection (closing it outright could cut the zeromq crate off before
+/// it has read them).
 async fn serve(peer: Box<dyn Stream>, internal: &Path) -> Result<(), String> {
     let inner = match tokio::net::UnixStream::connect(internal).await {
         Ok(s) => s,
@@ -402,10 +419,23 @@ async fn serve(peer: Box<dyn Stream>, internal: &Path) -> Result<(), String> {
     };
     let (mut peer_r, mut peer_w) = tokio::io::split(peer);
     let (mut inner_r, mut inner_w) = inner.into_split();
+    // Daemon to peer until the daemon side ends; once the peer cannot take
+    // more, the rest is read and dropped, so the daemon never blocks on it.
     let down = async {
-        let _ = tokio::io::copy(&mut inner_r, &mut peer_w).await;
-        Ok(())
+        let mut buf = vec![0u8; 16 * 1024];
+        let mut peer_open = true;
+        loop {
+            match inner_r.read(&mut buf).await {
+                Ok(0) | Err(_) => return,
+                Ok(n) => {
+                    if peer_open && peer_w.write_all(&buf[..n]).await.is_err() {
+                        peer_open = false;
+                    }
+                }
+            }
+        }
     };
+    tokio::pin!(down);
     let up = async {
         let mut filter = Filter::default();
         let mut buf = vec![0u8; 16 * 1024];
@@ -425,7 +455,10 @@ async fn serve(peer: Box<dyn Stream>, internal: &Path) -> Result<(), String> {
                 }
             };
             let n = match n {
-                Ok(0) | Err(_) => return Ok(()),
+                Ok(0) | Err(_) => {
+                    let _ = inner_w.shutdown().await;
+                    return Ok(UpEnd::PeerDone);
+                }
                 Ok(n) => n,
             };
             let verdict = filter.feed(&buf[..n]);
@@ -434,7 +467,7 @@ async fn serve(peer: Box<dyn Stream>, internal: &Path) -> Result<(), String> {
                 Err((k, _)) => *k,
             };
             if inner_w.write_all(&buf[..ok]).await.is_err() {
-                return Ok(());
+                return Ok(UpEnd::DaemonGone);
             }
             if let Err((_, why)) = verdict {
                 return Err(why.to_string());
@@ -442,8 +475,14 @@ async fn serve(peer: Box<dyn Stream>, internal: &Path) -> Result<(), String> {
         }
     };
     tokio::select! {
-        r = up => r,
-        r = down => r,
+        r = up => match r? {
+            UpEnd::PeerDone => {
+                let _ = tokio::time::timeout(DRAIN_TIMEOUT, &mut down).await;
+                Ok(())
+            }
+            UpEnd::DaemonGone => Ok(()),
+        },
+        () = &mut down => Ok(()),
     }
 }
 
