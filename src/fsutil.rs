@@ -47,6 +47,16 @@ pub fn private_dir(dir: &Path) -> io::Result<()> {
     Ok(())
 }
 
+/// Restricts an existing file or socket to its owner (0600).
+pub fn owner_only(path: &Path) -> io::Result<()> {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        fs::set_permissions(path, fs::Permissions::from_mode(0o600))?;
+    }
+    Ok(())
+}
+
 /// Opens a new file readable and writable by its owner only (0600).
 pub fn create_private(path: &Path) -> io::Result<fs::File> {
     let mut o = fs::OpenOptions::new();

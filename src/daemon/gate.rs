@@ -297,7 +297,7 @@ impl Gate {
             Endpoint::Ipc(p) => {
                 let l = tokio::net::UnixListener::bind(p)
                     .map_err(|e| format!("cannot bind {}: {e}", public.zmq()))?;
-                restrict(p);
+                let _ = crate::fsutil::owner_only(p);
                 (Listener::Unix(l), Some(p.clone()))
             }
             Endpoint::Tcp { ip, port } => {
@@ -319,14 +319,6 @@ impl Gate {
         if let Some(p) = &self.path {
             let _ = std::fs::remove_file(p);
         }
-    }
-}
-
-fn restrict(p: &Path) {
-    #[cfg(unix)]
-    {
-        use std::os::unix::fs::PermissionsExt;
-        let _ = std::fs::set_permissions(p, std::fs::Permissions::from_mode(0o600));
     }
 }
 

@@ -75,23 +75,9 @@ fn prepare_ipc(ep: &Endpoint) -> Result<Option<std::path::PathBuf>, String> {
     Ok(None)
 }
 
-fn prepare_ipc_path(ep: &Endpoint) -> Option<std::path::PathBuf> {
-    match ep {
-        Endpoint::Ipc(p) => Some(p.clone()),
-        Endpoint::Tcp { .. } => None,
-    }
-}
-
-fn restrict(path: &Option<std::path::PathBuf>) {
-    #[cfg(unix)]
-    if let Some(p) = path {
-        use std::os::unix::fs::PermissionsExt;
-        let _ = std::fs::set_permissions(p, std::fs::Permissions::from_mode(0o600));
-    }
-}
-
-/// The zeromq crate's own socket for `name`, in `dir` (made 0700).
-fn internal(dir: &std::path::Path, name: &str) -> Result<Endpoint, String> {
+/// The zeromq crate's own socket for `name`, in `dir` (made 0700), with
+/// any stale socket removed.
+fn internal(dir: &std::path::Path, name: &str) -> Result<std::path::PathBuf, String> {
     let p = dir.join(format!("{name}.sock"));
     // sun_path holds 108 bytes with its terminating NUL.
     if p.as_os_str().len() > 107 {
@@ -100,9 +86,8 @@ fn internal(dir: &std::path::Path, name: &str) -> Result<Endpoint, String> {
             dir.display()
         ));
     }
-    let ep = Endpoint::Ipc(p);
-    prepare_ipc(&ep)?;
-    Ok(ep)
+    prepare_ipc(&Endpoint::Ipc(p.clone()))?;
+    Ok(p)
 }
 
 impl Link {
@@ -119,23 +104,22 @@ impl Link {
         let ev_inner = internal(internal_dir, "events")?;
         let cmd_inner = internal(internal_dir, "commands")?;
         let mut pull = zeromq::PullSocket::new();
-        pull.bind(&ev_inner.zmq())
+        let ev_zmq = format!("ipc://{}", ev_inner.display());
+        pull.bind(&ev_zmq)
             .await
-            .map_err(|e| format!("cannot bind {}: {e}", ev_inner.zmq()))?;
-        restrict(&prepare_ipc_path(&ev_inner));
+            .map_err(|e| format!("cannot bind {ev_zmq}: {e}"))?;
+        let _ = crate::fsutil::owner_only(&ev_inner);
         let mut push = zeromq::PushSocket::new();
-        push.bind(&cmd_inner.zmq())
+        let cmd_zmq = format!("ipc://{}", cmd_inner.display());
+        push.bind(&cmd_zmq)
             .await
-            .map_err(|e| format!("cannot bind {}: {e}", cmd_inner.zmq()))?;
-        restrict(&prepare_ipc_path(&cmd_inner));
+            .map_err(|e| format!("cannot bind {cmd_zmq}: {e}"))?;
+        let _ = crate::fsutil::owner_only(&cmd_inner);
         let gate = Arc::new(GateCounters::default());
-        let mut gates = Vec::new();
-        for (public, inner) in [(events, &ev_inner), (commands, &cmd_inner)] {
-            let Endpoint::Ipc(inner) = inner else {
-                continue;
-            };
-            gates.push(Gate::listen(public, inner.clone(), gate.clone()).await?);
-        }
+        let gates = vec![
+            Gate::listen(events, ev_inner.clone(), gate.clone()).await?,
+            Gate::listen(commands, cmd_inner.clone(), gate.clone()).await?,
+        ];
 
         let counters = Arc::new(LinkCounters::default());
         let (ctl_tx, control) = mpsc::channel(1024);
@@ -218,15 +202,10 @@ impl Link {
             gate,
             tasks: vec![reader, writer],
             gates,
-            ipc_paths: [
-                ev_path,
-                cmd_path,
-                prepare_ipc_path(&ev_inner),
-                prepare_ipc_path(&cmd_inner),
-            ]
-            .into_iter()
-            .flatten()
-            .collect(),
+            ipc_paths: [ev_path, cmd_path, Some(ev_inner), Some(cmd_inner)]
+                .into_iter()
+                .flatten()
+                .collect(),
         })
     }
 
