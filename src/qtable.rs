@@ -46,6 +46,25 @@ pub struct Hyperparameters {
     pub seed: u64,
 }
 
+impl Hyperparameters {
+    /// The first rate outside its range, or NaN: alpha and the epsilon decay
+    /// must be in (0, 1], gamma and epsilon in [0, 1]. Its name (as the
+    /// trainer's flag), value and range.
+    pub fn rate_out_of_range(&self) -> Option<(&'static str, f64, &'static str)> {
+        [
+            ("alpha", self.alpha, true),
+            ("gamma", self.gamma, false),
+            ("epsilon", self.epsilon, false),
+            ("epsilon-decay", self.epsilon_decay, true),
+        ]
+        .into_iter()
+        .find(|&(_, v, lo_open)| {
+            !(v.is_finite() && v <= 1.0 && if lo_open { v > 0.0 } else { v >= 0.0 })
+        })
+        .map(|(name, v, lo_open)| (name, v, if lo_open { "(0, 1]" } else { "[0, 1]" }))
+    }
+}
+
 /// Where a table came from.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Provenance {
@@ -292,23 +311,13 @@ impl QTable {
 /// The longest user-model or version name a file may carry.
 const MAX_NAME_BYTES: usize = 256;
 
-/// What the trainer could have written: rates in their ranges (as
-/// `TrainConfig::check` requires), names that print as they are.
+/// What the trainer could have written: rates in their ranges (the rule
+/// `TrainConfig::check` applies too), names that print as they are.
 fn check_provenance(p: &Provenance) -> Result<(), QTableError> {
-    let h = &p.hyperparameters;
-    for (name, v, lo_open) in [
-        ("alpha", h.alpha, true),
-        ("gamma", h.gamma, false),
-        ("epsilon", h.epsilon, false),
-        ("epsilon_decay", h.epsilon_decay, true),
-    ] {
-        let ok = v.is_finite() && v <= 1.0 && if lo_open { v > 0.0 } else { v >= 0.0 };
-        if !ok {
-            return Err(QTableError::Provenance(format!(
-                "hyperparameter {name} = {v} is outside {}0, 1]",
-                if lo_open { "(" } else { "[" }
-            )));
-        }
+    if let Some((name, v, range)) = p.hyperparameters.rate_out_of_range() {
+        return Err(QTableError::Provenance(format!(
+            "hyperparameter {name} = {v} is outside {range}"
+        )));
     }
     for (name, v) in [
         ("user_model", &p.user_model),

@@ -54,21 +54,9 @@ impl Default for TrainConfig {
 impl TrainConfig {
     /// Checks the settings, with a message naming the flag.
     pub fn check(&self) -> Result<(), String> {
-        let unit = |name: &str, v: f64, lo_open: bool| -> Result<(), String> {
-            let ok = v.is_finite() && v <= 1.0 && if lo_open { v > 0.0 } else { v >= 0.0 };
-            if ok {
-                Ok(())
-            } else {
-                Err(format!(
-                    "--{name} {v}: must be in {}0, 1]",
-                    if lo_open { "(" } else { "[" }
-                ))
-            }
-        };
-        unit("alpha", self.alpha, true)?;
-        unit("gamma", self.gamma, false)?;
-        unit("epsilon", self.epsilon, false)?;
-        unit("epsilon-decay", self.epsilon_decay, true)?;
+        if let Some((name, v, range)) = self.hyperparameters().rate_out_of_range() {
+            return Err(format!("--{name} {v}: must be in {range}"));
+        }
         for (n, v) in [
             ("epochs", self.epochs),
             ("episodes", self.episodes),

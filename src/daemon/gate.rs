@@ -112,7 +112,8 @@ pub struct Filter {
     /// Bytes and frames of the multipart message in progress.
     message_bytes: u64,
     parts: u32,
-    commands: u64,
+    /// The first command (READY) has gone by.
+    handshake_done: bool,
 }
 
 impl Default for Filter {
@@ -121,7 +122,7 @@ impl Default for Filter {
             state: State::Greeting { at: 0 },
             message_bytes: 0,
             parts: 0,
-            commands: 0,
+            handshake_done: false,
         }
     }
 }
@@ -129,7 +130,7 @@ impl Default for Filter {
 impl Filter {
     /// Whether the greeting and one whole command (READY) have gone by.
     pub fn handshake_done(&self) -> bool {
-        self.commands > 0
+        self.handshake_done
     }
 
     /// Checks the next piece of the stream. `Ok` means all of it may go on;
@@ -186,7 +187,7 @@ impl Filter {
                     if left > 1 {
                         // A long length shows it is too big by its high bytes.
                         let at_least = len.saturating_mul(1u64 << (8 * (u32::from(left) - 1)));
-                        if len > 0 && at_least > wire::MAX_MESSAGE_BYTES as u64 {
+                        if at_least > wire::MAX_MESSAGE_BYTES as u64 {
                             let why = if command {
                                 Violation::CommandTooLarge(at_least)
                             } else {
@@ -254,7 +255,7 @@ impl Filter {
     fn end_frame(&mut self, command: bool, more: bool) {
         self.state = State::Flags;
         if command {
-            self.commands += 1;
+            self.handshake_done = true;
         } else if !more {
             self.message_bytes = 0;
             self.parts = 0;

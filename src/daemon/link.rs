@@ -56,27 +56,24 @@ pub struct Link {
     pub gate: Arc<GateCounters>,
     tasks: Vec<tokio::task::JoinHandle<()>>,
     gates: Vec<Gate>,
-    ipc_paths: Vec<std::path::PathBuf>,
+    internal_paths: Vec<std::path::PathBuf>,
 }
 
-fn prepare_ipc(ep: &Endpoint) -> Result<Option<std::path::PathBuf>, String> {
-    if let Endpoint::Ipc(p) = ep {
-        if let Some(dir) = p.parent() {
-            crate::fsutil::private_dir(dir)
-                .map_err(|e| format!("cannot create socket directory {}: {e}", dir.display()))?;
-        }
-        // A socket left by a previous run would make bind fail.
-        if p.exists() {
-            std::fs::remove_file(p)
-                .map_err(|e| format!("cannot remove stale socket {}: {e}", p.display()))?;
-        }
-        return Ok(Some(p.clone()));
+/// Makes an ipc socket's directory private (0700) and removes a socket
+/// left by a previous run, which would make bind fail.
+fn prepare_socket_path(p: &std::path::Path) -> Result<(), String> {
+    if let Some(dir) = p.parent() {
+        crate::fsutil::private_dir(dir)
+            .map_err(|e| format!("cannot create socket directory {}: {e}", dir.display()))?;
     }
-    Ok(None)
+    if p.exists() {
+        std::fs::remove_file(p)
+            .map_err(|e| format!("cannot remove stale socket {}: {e}", p.display()))?;
+    }
+    Ok(())
 }
 
-/// The zeromq crate's own socket for `name`, in `dir` (made 0700), with
-/// any stale socket removed.
+/// The zeromq crate's own socket for `name`, in `dir`, ready to bind.
 fn internal(dir: &std::path::Path, name: &str) -> Result<std::path::PathBuf, String> {
     let p = dir.join(format!("{name}.sock"));
     // sun_path holds 108 bytes with its terminating NUL.
@@ -86,7 +83,7 @@ fn internal(dir: &std::path::Path, name: &str) -> Result<std::path::PathBuf, Str
             dir.display()
         ));
     }
-    prepare_ipc(&Endpoint::Ipc(p.clone()))?;
+    prepare_socket_path(&p)?;
     Ok(p)
 }
 
@@ -99,8 +96,12 @@ impl Link {
         internal_dir: &std::path::Path,
         event_queue: usize,
     ) -> Result<Link, String> {
-        let ev_path = prepare_ipc(events)?;
-        let cmd_path = prepare_ipc(commands)?;
+        // The public sockets belong to the gates (they bind and remove them).
+        for ep in [events, commands] {
+            if let Endpoint::Ipc(p) = ep {
+                prepare_socket_path(p)?;
+            }
+        }
         let ev_inner = internal(internal_dir, "events")?;
         let cmd_inner = internal(internal_dir, "commands")?;
         let mut pull = zeromq::PullSocket::new();
@@ -202,10 +203,7 @@ impl Link {
             gate,
             tasks: vec![reader, writer],
             gates,
-            ipc_paths: [ev_path, cmd_path, Some(ev_inner), Some(cmd_inner)]
-                .into_iter()
-                .flatten()
-                .collect(),
+            internal_paths: vec![ev_inner, cmd_inner],
         })
     }
 
@@ -219,7 +217,7 @@ impl Link {
     }
 
     /// Lets queued commands go out (up to `within`), then stops the tasks
-    /// and removes the ipc socket files.
+    /// and the gates and removes the ipc socket files.
     pub async fn shutdown(mut self, within: Duration) {
         let deadline = tokio::time::Instant::now() + within;
         while self.outbound.capacity() < self.outbound.max_capacity()
@@ -235,7 +233,7 @@ impl Link {
         for g in self.gates.drain(..) {
             g.close();
         }
-        for p in &self.ipc_paths {
+        for p in &self.internal_paths {
             let _ = std::fs::remove_file(p);
         }
     }

@@ -56,7 +56,10 @@ struct Signature {
     content: Option<u32>,
 }
 
-fn signature(path: &Path) -> Option<Signature> {
+/// A file's signature and, when it is table-sized, the bytes it was
+/// computed from: a changed table is then checked from exactly those bytes
+/// (one read per poll, and no window between checksum and load).
+fn snapshot(path: &Path) -> Option<(Signature, Option<Vec<u8>>)> {
     let m = std::fs::metadata(path).ok()?;
     #[cfg(unix)]
     let (ino, ctime) = {
@@ -65,20 +68,29 @@ fn signature(path: &Path) -> Option<Signature> {
     };
     #[cfg(not(unix))]
     let (ino, ctime) = (0, (0, 0));
-    let content = if m.len() <= CONTENT_CHECK_BYTES {
-        crate::assets::read_bytes_limited(path, CONTENT_CHECK_BYTES)
-            .ok()
-            .map(|b| crc32fast::hash(&b))
+    let bytes = if m.len() <= CONTENT_CHECK_BYTES {
+        crate::assets::read_bytes_limited(path, CONTENT_CHECK_BYTES).ok()
     } else {
         None
     };
-    Some(Signature {
+    let sig = Signature {
         len: m.len(),
         mtime: m.modified().ok(),
         ino,
         ctime,
-        content,
-    })
+        content: bytes.as_deref().map(crc32fast::hash),
+    };
+    Some((sig, bytes))
+}
+
+/// The table from the snapshot's bytes when it has them, else read from
+/// `path` (a file over the snapshot size, or one that could not be read:
+/// `QTable::load` gives the size-limit or read error).
+fn load(path: &Path, bytes: Option<&[u8]>) -> Result<QTable, crate::qtable::QTableError> {
+    match bytes {
+        Some(b) => QTable::from_bytes(b),
+        None => QTable::load(path),
+    }
 }
 
 /// One profile's table in force.
@@ -109,8 +121,12 @@ impl Tables {
         let mut slots = Vec::new();
         for p in Profile::ALL {
             let path = dir.join(format!("{}.qtable", p.label()));
-            let seen = signature(&path);
-            let (table, source) = match QTable::load(&path) {
+            let snap = snapshot(&path);
+            let (seen, bytes) = match snap {
+                Some((sig, b)) => (Some(sig), b),
+                None => (None, None),
+            };
+            let (table, source) = match load(&path, bytes.as_deref()) {
                 Ok(t) => (t, path.display().to_string()),
                 Err(e) => {
                     warn!(
@@ -165,12 +181,13 @@ impl Tables {
     pub fn poll(&mut self, force: bool) -> PollOutcome {
         let mut out = PollOutcome::default();
         for s in &mut self.slots {
-            let sig = signature(&s.path);
+            let snap = snapshot(&s.path);
+            let sig = snap.as_ref().map(|(sig, _)| sig.clone());
             if !force && sig == s.seen {
                 continue;
             }
-            s.seen = sig.clone();
-            if sig.is_none() {
+            s.seen = sig;
+            let Some((_, bytes)) = snap else {
                 if force {
                     warn!(
                         "Q-table {} is missing; keeping {} (crc32 {:08x})",
@@ -180,8 +197,8 @@ impl Tables {
                     );
                 }
                 continue;
-            }
-            match QTable::load(&s.path) {
+            };
+            match load(&s.path, bytes.as_deref()) {
                 Ok(t) => {
                     let crc = t.checksum();
                     if crc != s.crc {
@@ -231,12 +248,12 @@ mod tests {
         let d = tmp("sig");
         let p = d.join("healthy.qtable");
         std::fs::write(&p, BUILTIN_HEALTHY).unwrap();
-        let a = signature(&p).unwrap();
+        let a = snapshot(&p).unwrap().0;
         let mut other = BUILTIN_HEALTHY.to_vec();
         let last = other.len() - 1;
         other[last] ^= 1;
         std::fs::write(&p, &other).unwrap();
-        let b = signature(&p).unwrap();
+        let b = snapshot(&p).unwrap().0;
         assert_eq!(a.len, b.len);
         // Whatever the timestamps say, the bytes differ.
         assert_ne!(a.content, b.content);
