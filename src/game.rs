@@ -166,6 +166,9 @@ pub struct Game {
     started: Duration,
     decisions: Vec<Decision>,
     timeouts: u32,
+    /// Whether `session` and `set_language` went out since the robot was
+    /// last connected.
+    robot_taken: bool,
     out: Vec<Effect>,
 }
 
@@ -188,6 +191,7 @@ impl Game {
             started: ctx.now,
             decisions: Vec::new(),
             timeouts: 0,
+            robot_taken: false,
             out: Vec::new(),
         };
         g.out.push(Effect::Record(Box::new(Record::Start {
@@ -274,7 +278,6 @@ impl Game {
 
     /// Sends an utterance (and its animation) and waits for the speech to end.
     fn speak(&mut self, ctx: &Ctx, r: Rendered, meta: Option<Meta>, resume: Phase) {
-        let lang = self.setup.language.naoqi_name().to_string();
         if let Some(anim) = r.animation.clone() {
             let id = self.id();
             let kind = if anim.starts_with("animations/") {
@@ -293,7 +296,6 @@ impl Game {
         self.out.push(Effect::Send(DaemonMessage::Say {
             id,
             text: r.text,
-            language: lang,
             volume: r.voice.volume,
             speed: r.voice.speed,
             pitch: r.voice.pitch,
@@ -316,19 +318,36 @@ impl Game {
         let id = self.id();
         self.out.push(Effect::Send(DaemonMessage::SetVocabulary {
             id,
-            language: self.setup.language.naoqi_name().to_string(),
             words,
             word_spotting: self.timing.word_spotting,
         }));
     }
 
-    fn tablet(&mut self, text: String) {
+    /// The robot is taken over for the session (and the session's language
+    /// set): at the start, before the greeting, and after every resume,
+    /// since NAOqi may have restarted in between. The shim runs every later
+    /// command after these.
+    fn take_robot(&mut self) {
+        self.robot_taken = true;
+        let id = self.id();
+        self.out
+            .push(Effect::Send(DaemonMessage::Session { id, active: true }));
+        let id = self.id();
+        self.out.push(Effect::Send(DaemonMessage::SetLanguage {
+            id,
+            language: self.setup.language.naoqi_name().to_string(),
+        }));
+    }
+
+    /// `text` (a title or a question) and its `options` on the tablet page.
+    fn tablet(&mut self, text: String, options: Vec<String>) {
         if self.timing.tablet && self.setup.tablet {
             let id = self.id();
             self.out.push(Effect::Send(DaemonMessage::Tablet {
                 id,
                 text: Some(text),
                 image: None,
+                options,
             }));
         }
     }
@@ -347,6 +366,7 @@ impl Game {
         }
         if !up && self.paused_since.is_none() {
             self.paused_since = Some(ctx.now);
+            self.robot_taken = false;
             if let Some(w) = self.waiting.take() {
                 self.phase = w.resume;
             }
@@ -357,6 +377,7 @@ impl Game {
             };
         } else if up && self.paused_since.is_some() {
             self.paused_since = None;
+            self.take_robot();
             let r = self.stage(ctx, Stage::Resumed, &[]);
             let resume = self.phase.clone();
             let meta = self.meta("resumed", None, None);
@@ -424,6 +445,10 @@ impl Game {
     fn end(&mut self, ctx: &Ctx, reason: &str) {
         self.waiting = None;
         self.phase = Phase::Done;
+        // The robot goes back to how it was before the session.
+        let id = self.id();
+        self.out
+            .push(Effect::Send(DaemonMessage::Session { id, active: false }));
         self.out.push(Effect::Record(Box::new(Record::End {
             session: self.setup.session_id.clone(),
             at: ctx.wall,
@@ -484,6 +509,9 @@ impl Game {
         let lang = self.setup.language;
         match self.phase.clone() {
             Phase::Greeting => {
+                if !self.robot_taken {
+                    self.take_robot();
+                }
                 let r = self.stage(ctx, Stage::Greeting, &[]);
                 let meta = self.meta("greeting", None, None);
                 self.speak(ctx, r, meta, Phase::Greeting);
@@ -525,7 +553,7 @@ impl Game {
                         })
                         .collect();
                     let title = self.setup.recipe.title(lang).to_string();
-                    self.tablet(format!("{title}\n{}", list.join("\n")));
+                    self.tablet(title.clone(), list);
                     let r = self.stage(ctx, Stage::InstructionIntro, &[("title", title)]);
                     let meta = self.meta("instruction", None, None);
                     self.speak(ctx, r, meta, Phase::Instruction { step });
@@ -556,7 +584,7 @@ impl Game {
                     self.asked_at = ctx.now;
                 }
                 let options = question.options(lang);
-                self.tablet(format!("{}\n{}", question.prompt(lang), options.join("\n")));
+                self.tablet(question.prompt(lang).to_string(), options.clone());
                 let stage = if attempt == 0 {
                     Stage::QuestionIntro
                 } else {

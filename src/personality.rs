@@ -167,6 +167,27 @@ impl Outcomes {
 pub struct Gestures {
     pub animation_probability: f64,
     pub animations: Vec<String>,
+    /// What runs instead of a gesture when none of a list's animations is
+    /// installed on the robot: an ALAnimationPlayer tag (`runTag`, NAOqi
+    /// picks an installed animation with it) or a path.
+    #[serde(default = "default_fallback")]
+    pub fallback: String,
+}
+
+/// The fallback gesture when a personality file names none.
+pub const DEFAULT_FALLBACK: &str = "explain";
+
+fn default_fallback() -> String {
+    DEFAULT_FALLBACK.to_string()
+}
+
+/// A runTag tag: 1 to 32 lowercase letters and spaces.
+fn valid_tag(tag: &str) -> bool {
+    !tag.is_empty()
+        && tag.len() <= 32
+        && tag.chars().all(|c| c.is_ascii_lowercase() || c == ' ')
+        && !tag.starts_with(' ')
+        && !tag.ends_with(' ')
 }
 
 /// The variants of one stage phrase, with optional gestures of its own.
@@ -229,6 +250,10 @@ macro_rules! stages {
             pub fn get(&self, stage: Stage) -> &StagePhrases {
                 match stage { $(Stage::$variant => &self.$field),+ }
             }
+
+            fn get_mut(&mut self, stage: Stage) -> &mut StagePhrases {
+                match stage { $(Stage::$variant => &mut self.$field),+ }
+            }
         }
     };
 }
@@ -253,30 +278,6 @@ impl fmt::Display for Stage {
         f.write_str(self.label())
     }
 }
-
-/// The animation paths the NAOqi notes list as seen on real Pepper robots
-/// (the shipped files use only these).
-pub const KNOWN_ANIMATIONS: &[&str] = &[
-    "animations/Stand/Gestures/Hey_1",
-    "animations/Stand/Gestures/Explain_1",
-    "animations/Stand/Gestures/Explain_2",
-    "animations/Stand/Gestures/Explain_3",
-    "animations/Stand/Gestures/Explain_4",
-    "animations/Stand/Gestures/Explain_5",
-    "animations/Stand/Gestures/Explain_6",
-    "animations/Stand/Gestures/Explain_7",
-    "animations/Stand/Gestures/Explain_8",
-    "animations/Stand/Gestures/Enthusiastic_4",
-    "animations/Stand/Gestures/Enthusiastic_5",
-    "animations/Stand/Gestures/CalmDown_1",
-    "animations/Stand/Gestures/BowShort_1",
-    "animations/Stand/Gestures/Thinking_1",
-    "animations/Stand/Gestures/ShowTablet_1",
-    "animations/Stand/Gestures/ShowTablet_2",
-    "animations/Stand/Gestures/ShowTablet_3",
-    "animations/Stand/Gestures/YouKnowWhat_1",
-    "animations/Stand/BodyTalk/Pepper/BodyTalk_1",
-];
 
 /// Fewest feedback variants per action, outcome and language.
 pub const MIN_FEEDBACK_VARIANTS: usize = 3;
@@ -651,6 +652,13 @@ impl PersonalityProfile {
             &self.stage_gestures.animations,
             true,
         );
+        let fb = &self.stage_gestures.fallback;
+        if !valid_tag(fb) && !valid_animation(fb) {
+            c.fail(
+                "stage_gestures.fallback",
+                format!("\"{fb}\" is neither a tag like \"explain\" nor an animation path"),
+            );
+        }
         for s in Stage::ALL {
             let st = self.stages.get(*s);
             let base = format!("stages.{s}");
@@ -670,6 +678,53 @@ impl PersonalityProfile {
             }
         }
         c.finish()
+    }
+
+    /// Every animation path the profile may send, sorted.
+    pub fn animation_paths(&self) -> BTreeSet<String> {
+        let mut out = BTreeSet::new();
+        for a in Action::ALL {
+            out.extend(self.actions.get(*a).animations.iter().cloned());
+        }
+        out.extend(self.stage_gestures.animations.iter().cloned());
+        for s in Stage::ALL {
+            out.extend(self.stages.get(*s).animations.iter().cloned());
+        }
+        if valid_animation(&self.stage_gestures.fallback) {
+            out.insert(self.stage_gestures.fallback.clone());
+        }
+        out
+    }
+
+    /// The profile for a robot that lacks the animations in `missing`:
+    /// each list keeps its installed animations; a list left with none
+    /// gets the fallback gesture (`stage_gestures.fallback`), so no
+    /// rendering ever names a missing path. Chances and phrases stay.
+    pub fn without_animations(&self, missing: &BTreeSet<String>) -> PersonalityProfile {
+        let mut p = self.clone();
+        if missing.is_empty() {
+            return p;
+        }
+        let fallback = if missing.contains(&self.stage_gestures.fallback) {
+            DEFAULT_FALLBACK.to_string()
+        } else {
+            self.stage_gestures.fallback.clone()
+        };
+        let keep = |list: &mut Vec<String>| {
+            let before = list.len();
+            list.retain(|a| !missing.contains(a));
+            if before > 0 && list.is_empty() {
+                list.push(fallback.clone());
+            }
+        };
+        keep(&mut p.actions.enthusiastic.animations);
+        keep(&mut p.actions.neutral.animations);
+        keep(&mut p.actions.stimulating.animations);
+        keep(&mut p.stage_gestures.animations);
+        for s in Stage::ALL {
+            keep(&mut p.stages.get_mut(*s).animations);
+        }
+        p
     }
 
     /// The voice of `action`.
@@ -859,8 +914,19 @@ mod tests {
                 all.extend(x.stages.get(*s).animations.iter());
             }
             assert!(all.len() > 10);
+            // Every path is in Pepper's animation library as public dumps of
+            // ALBehaviorManager.getInstalledBehaviors list it (the fake
+            // Pepper's installed behaviours come from the same list).
+            let public: BTreeSet<&str> = include_str!("../tests/python/pepper_behaviors.txt")
+                .lines()
+                .map(str::trim)
+                .filter(|l| !l.is_empty() && !l.starts_with('#'))
+                .collect();
             for a in all {
-                assert!(KNOWN_ANIMATIONS.contains(&a.as_str()), "{p}: {a}");
+                assert!(
+                    public.contains(a.as_str()),
+                    "{p}: {a} is not in Pepper's library"
+                );
             }
         }
     }
@@ -1149,5 +1215,75 @@ mod tests {
         let t = tagged_text(&v, "a \\vol=100\\ b ^start(x)");
         assert_eq!(t.matches('\\').count(), 6, "{t}");
         assert!(!t.contains('^'));
+    }
+
+    #[test]
+    fn missing_animations_are_never_rendered_and_an_empty_list_falls_back() {
+        for p in [Personality::Extrovert, Personality::Introvert] {
+            let full = profile(p);
+            let all = full.animation_paths();
+            assert!(!all.is_empty());
+            // Nothing missing: the same profile.
+            assert_eq!(full.without_animations(&BTreeSet::new()), full);
+            // Each path missing in turn, then all of them.
+            let mut cases: Vec<BTreeSet<String>> =
+                all.iter().map(|a| BTreeSet::from([a.clone()])).collect();
+            cases.push(all.clone());
+            for missing in cases {
+                let q = full.without_animations(&missing);
+                let mut picker = PhrasePicker::new();
+                for draw in 0..400u64 {
+                    let mut rendered = Vec::new();
+                    for a in Action::ALL {
+                        for right in [true, false] {
+                            rendered.push(q.feedback(*a, right, Language::It, &mut picker, draw));
+                        }
+                    }
+                    for st in Stage::ALL {
+                        rendered.push(q.stage(*st, Language::En, &[], &mut picker, draw));
+                    }
+                    for r in rendered {
+                        if let Some(a) = r.animation {
+                            assert!(!missing.contains(&a), "{p}: rendered missing {a}");
+                        }
+                    }
+                }
+                // No list the file gave gestures is left without one.
+                for a in Action::ALL {
+                    assert!(!q.actions.get(*a).animations.is_empty());
+                }
+                assert!(!q.stage_gestures.animations.is_empty());
+            }
+            let none = full.without_animations(&all);
+            assert_eq!(
+                none.actions.enthusiastic.animations,
+                vec![DEFAULT_FALLBACK.to_string()]
+            );
+        }
+    }
+
+    #[test]
+    fn the_fallback_gesture_is_a_tag_or_a_path() {
+        let text = shipped_text(Personality::Introvert);
+        let with = |fb: &str| {
+            text.replace(
+                "[stage_gestures]\n",
+                &format!("[stage_gestures]\nfallback = \"{fb}\"\n"),
+            )
+        };
+        let e = load_error(with("Explain Me!"));
+        assert!(e.contains("stage_gestures.fallback"), "{e}");
+        for ok in [
+            "explain",
+            "body language",
+            "animations/Stand/Gestures/Explain_1",
+        ] {
+            let src = Source::Builtin {
+                name: "ok.toml",
+                text: Box::leak(with(ok).into_boxed_str()),
+            };
+            let p = PersonalityProfile::load(&src).unwrap_or_else(|e| panic!("{ok}: {e}"));
+            assert_eq!(p.stage_gestures.fallback, ok);
+        }
     }
 }

@@ -30,14 +30,25 @@
 //! A `hello` with another `protocol` number is refused (logged, counted).
 //!
 //! Every command carries an `id`; the shim answers each with one `reply`
-//! (`ok`, `error`, `elapsed_ms`) when the robot has *finished* it (for
-//! `say`: when speech ended), so the game knows what the robot is doing.
+//! (`ok`, `error`, `code`, `elapsed_ms`) when the robot has *finished* it
+//! (for `say`: when speech ended), so the game knows what the robot is
+//! doing. A failed reply carries a [`ReplyCode`] saying whether the command
+//! was executed at all.
+//!
+//! # Protocol 2
+//!
+//! The language is set once per session (`set_language`, again after every
+//! resume, since NAOqi may have restarted), not with every utterance; the
+//! daemon asks after every shim `hello` which animation paths are missing
+//! (`check_animations`); the tablet gets the question's options to show on
+//! the project's own page; `session` tells the shim when a session starts
+//! and ends, so that it owns the robot (Autonomous Life) only meanwhile.
 
 use serde::{Deserialize, Serialize};
 use std::fmt;
 
 /// Protocol version exchanged in `hello`.
-pub const PROTOCOL_VERSION: u32 = 1;
+pub const PROTOCOL_VERSION: u32 = 2;
 /// Largest message (bytes) either side accepts.
 pub const MAX_MESSAGE_BYTES: usize = 64 * 1024;
 /// Deepest MessagePack nesting accepted (NAOqi's own values are shallow).
@@ -46,6 +57,12 @@ pub const MAX_DEPTH: usize = 16;
 pub const MAX_TEXT_BYTES: usize = 4096;
 /// Most words in one vocabulary.
 pub const MAX_WORDS: usize = 512;
+/// Most animation paths in one `check_animations` (and its `missing`).
+pub const MAX_PATHS: usize = 512;
+/// Most options shown on the tablet with one question.
+pub const MAX_OPTIONS: usize = 16;
+/// Longest reply `code`, in bytes.
+pub const MAX_CODE_BYTES: usize = 64;
 
 /// Messages from the shim to the daemon (`events` pipe).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -76,7 +93,49 @@ pub enum ShimMessage {
         #[serde(default)]
         error: Option<String>,
         elapsed_ms: f64,
+        /// Set when `ok` is false: see [`ReplyCode`].
+        #[serde(default)]
+        code: Option<String>,
+        /// Only in the reply to `check_animations`: the paths not installed.
+        #[serde(default)]
+        missing: Vec<String>,
     },
+}
+
+/// Why a command failed (the `code` of a failed reply).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ReplyCode {
+    /// `naoqi_down`: the shim has no NAOqi session; the command was NOT executed.
+    NaoqiDown,
+    /// `grammar`: `set_vocabulary` could not be applied even after the shim's
+    /// workaround: the recogniser is not listening for this vocabulary.
+    Grammar,
+    /// `unsupported`: the robot lacks the service (e.g. no tablet).
+    Unsupported,
+    /// `failed`: NAOqi raised; `error` has its text.
+    Failed,
+}
+
+impl ReplyCode {
+    /// The code on the wire; unknown or absent codes are [`ReplyCode::Failed`].
+    pub fn parse(code: Option<&str>) -> ReplyCode {
+        match code {
+            Some("naoqi_down") => ReplyCode::NaoqiDown,
+            Some("grammar") => ReplyCode::Grammar,
+            Some("unsupported") => ReplyCode::Unsupported,
+            _ => ReplyCode::Failed,
+        }
+    }
+
+    /// The code as the shim writes it.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ReplyCode::NaoqiDown => "naoqi_down",
+            ReplyCode::Grammar => "grammar",
+            ReplyCode::Unsupported => "unsupported",
+            ReplyCode::Failed => "failed",
+        }
+    }
 }
 
 /// Whether an animation names a path (`ALAnimationPlayer.run`) or a tag (`runTag`).
@@ -117,13 +176,12 @@ pub enum DaemonMessage {
         seq: u64,
         ts: f64,
     },
-    /// Speak `text` in `language` (NAOqi name: `Italian`, `English`) with
-    /// NAOqi inline-tag units: volume 0..100 (`\vol=`), speed 50..400 %
+    /// Speak `text` in the session's language (`set_language`) with NAOqi
+    /// inline-tag units: volume 0..100 (`\vol=`), speed 50..400 %
     /// (`\rspd=`), pitch 50..200 % (`\vct=`). Reply when speech ended.
     Say {
         id: u64,
         text: String,
-        language: String,
         volume: u8,
         speed: u16,
         pitch: u16,
@@ -138,25 +196,48 @@ pub enum DaemonMessage {
         #[serde(default)]
         meta: Option<Meta>,
     },
-    /// Pause recognition, set language and vocabulary, resume.
+    /// Pause recognition, set the vocabulary, resume.
     SetVocabulary {
         id: u64,
-        language: String,
         words: Vec<String>,
         word_spotting: bool,
+    },
+    /// Set ALTextToSpeech's and ALSpeechRecognition's language (NAOqi
+    /// name: `Italian`, `English`), the recogniser paused around it. Sent
+    /// once at session start, before the greeting, and after every resume;
+    /// the shim runs every later command after it.
+    SetLanguage {
+        id: u64,
+        language: String,
+    },
+    /// Which of `paths` are not installed (ALBehaviorManager
+    /// `isBehaviorInstalled`): the reply is ok with `missing`.
+    CheckAnimations {
+        id: u64,
+        paths: Vec<String>,
+    },
+    /// A session starts (`active`) or ended: the shim takes the robot over
+    /// (Autonomous Life as configured, basic awareness on the person) and
+    /// gives it back.
+    Session {
+        id: u64,
+        active: bool,
     },
     /// Stop speech and animations now.
     StopAll {
         id: u64,
     },
-    /// Show text and/or an image on the tablet (reply error `unsupported`
-    /// on a robot without ALTabletService).
+    /// Show text (a question or a title), its options and/or an image on
+    /// the project's tablet page (reply code `unsupported` on a robot
+    /// without ALTabletService). Nothing at all clears the page.
     Tablet {
         id: u64,
         #[serde(default)]
         text: Option<String>,
         #[serde(default)]
         image: Option<String>,
+        #[serde(default)]
+        options: Vec<String>,
     },
 }
 
@@ -168,6 +249,9 @@ impl DaemonMessage {
             DaemonMessage::Say { id, .. }
             | DaemonMessage::Animate { id, .. }
             | DaemonMessage::SetVocabulary { id, .. }
+            | DaemonMessage::SetLanguage { id, .. }
+            | DaemonMessage::CheckAnimations { id, .. }
+            | DaemonMessage::Session { id, .. }
             | DaemonMessage::StopAll { id }
             | DaemonMessage::Tablet { id, .. } => Some(*id),
         }
@@ -273,6 +357,17 @@ fn text(field: &str, s: &str) -> Result<(), DecodeError> {
     Ok(())
 }
 
+/// At most `max` strings, each within [`MAX_TEXT_BYTES`].
+fn list(field: &str, items: &[String], max: usize) -> Result<(), DecodeError> {
+    if items.len() > max {
+        return Err(DecodeError::Invalid(format!("more than {max} `{field}`")));
+    }
+    for s in items {
+        text(field, s)?;
+    }
+    Ok(())
+}
+
 fn finite(field: &str, v: f64) -> Result<(), DecodeError> {
     if !v.is_finite() {
         return Err(DecodeError::Invalid(format!(
@@ -305,11 +400,23 @@ pub fn decode_shim(bytes: &[u8]) -> Result<ShimMessage, DecodeError> {
             finite("ts", *ts)?;
         }
         ShimMessage::Reply {
-            error, elapsed_ms, ..
+            error,
+            elapsed_ms,
+            code,
+            missing,
+            ..
         } => {
             if let Some(e) = error {
                 text("error", e)?;
             }
+            if let Some(c) = code {
+                if c.len() > MAX_CODE_BYTES {
+                    return Err(DecodeError::Invalid(format!(
+                        "`code` longer than {MAX_CODE_BYTES} bytes"
+                    )));
+                }
+            }
+            list("missing", missing, MAX_PATHS)?;
             finite("elapsed_ms", *elapsed_ms)?;
             if *elapsed_ms < 0.0 {
                 return Err(DecodeError::Invalid("negative `elapsed_ms`".into()));
@@ -326,32 +433,30 @@ pub fn decode_daemon(bytes: &[u8]) -> Result<DaemonMessage, DecodeError> {
     match &m {
         DaemonMessage::Hello { software, .. } => text("software", software)?,
         DaemonMessage::Heartbeat { ts, .. } => finite("ts", *ts)?,
-        DaemonMessage::Say {
-            text: t, language, ..
-        } => {
-            text("text", t)?;
-            text("language", language)?;
-        }
+        DaemonMessage::Say { text: t, .. } => text("text", t)?,
         DaemonMessage::Animate { animation, .. } => text("animation", animation)?,
-        DaemonMessage::SetVocabulary {
-            words, language, ..
-        } => {
+        DaemonMessage::SetVocabulary { words, .. } => list("words", words, MAX_WORDS)?,
+        DaemonMessage::SetLanguage { language, .. } => {
             text("language", language)?;
-            if words.len() > MAX_WORDS {
-                return Err(DecodeError::Invalid(format!("more than {MAX_WORDS} words")));
-            }
-            for w in words {
-                text("words", w)?;
+            if language.is_empty() {
+                return Err(DecodeError::Invalid("empty `language`".into()));
             }
         }
-        DaemonMessage::StopAll { .. } => {}
-        DaemonMessage::Tablet { text: t, image, .. } => {
+        DaemonMessage::CheckAnimations { paths, .. } => list("paths", paths, MAX_PATHS)?,
+        DaemonMessage::StopAll { .. } | DaemonMessage::Session { .. } => {}
+        DaemonMessage::Tablet {
+            text: t,
+            image,
+            options,
+            ..
+        } => {
             if let Some(t) = t {
                 text("text", t)?;
             }
             if let Some(i) = image {
                 text("image", i)?;
             }
+            list("options", options, MAX_OPTIONS)?;
         }
     }
     Ok(m)
@@ -364,7 +469,7 @@ mod tests {
     fn all_shim() -> Vec<ShimMessage> {
         vec![
             ShimMessage::Hello {
-                protocol: 1,
+                protocol: PROTOCOL_VERSION,
                 software: "t".into(),
                 capabilities: vec!["tablet".into()],
             },
@@ -379,6 +484,16 @@ mod tests {
                 ok: false,
                 error: Some("boom".into()),
                 elapsed_ms: 12.0,
+                code: Some("failed".into()),
+                missing: vec![],
+            },
+            ShimMessage::Reply {
+                id: 10,
+                ok: true,
+                error: None,
+                elapsed_ms: 3.0,
+                code: None,
+                missing: vec!["animations/Stand/Gestures/Nope_1".into()],
             },
         ]
     }
@@ -386,14 +501,13 @@ mod tests {
     fn all_daemon() -> Vec<DaemonMessage> {
         vec![
             DaemonMessage::Hello {
-                protocol: 1,
+                protocol: PROTOCOL_VERSION,
                 software: "d".into(),
             },
             DaemonMessage::Heartbeat { seq: 1, ts: 2.0 },
             DaemonMessage::Say {
                 id: 1,
                 text: "Ciao".into(),
-                language: "Italian".into(),
                 volume: 80,
                 speed: 100,
                 pitch: 100,
@@ -410,7 +524,6 @@ mod tests {
             },
             DaemonMessage::SetVocabulary {
                 id: 3,
-                language: "Italian".into(),
                 words: vec!["si".into()],
                 word_spotting: false,
             },
@@ -419,8 +532,126 @@ mod tests {
                 id: 5,
                 text: Some("x".into()),
                 image: None,
+                options: vec!["a".into(), "b".into()],
+            },
+            DaemonMessage::SetLanguage {
+                id: 6,
+                language: "Italian".into(),
+            },
+            DaemonMessage::CheckAnimations {
+                id: 7,
+                paths: vec!["animations/Stand/Gestures/Hey_1".into()],
+            },
+            DaemonMessage::Session {
+                id: 8,
+                active: true,
             },
         ]
+    }
+
+    fn map(pairs: Vec<(&str, rmpv::Value)>) -> Vec<u8> {
+        let v = rmpv::Value::Map(pairs.into_iter().map(|(k, v)| (k.into(), v)).collect());
+        let mut b = Vec::new();
+        rmpv::encode::write_value(&mut b, &v).unwrap();
+        b
+    }
+
+    #[test]
+    fn protocol_2_shapes() {
+        // A protocol-1 `say` (with `language`) is refused: the key is unknown now.
+        let old_say = map(vec![
+            ("type", "say".into()),
+            ("id", 1.into()),
+            ("text", "x".into()),
+            ("language", "Italian".into()),
+            ("volume", 80.into()),
+            ("speed", 100.into()),
+            ("pitch", 100.into()),
+        ]);
+        assert!(decode_daemon(&old_say).is_err());
+        // A protocol-1 reply (no code, no missing) still decodes.
+        let old_reply = map(vec![
+            ("type", "reply".into()),
+            ("id", 1.into()),
+            ("ok", false.into()),
+            ("error", "x".into()),
+            ("elapsed_ms", 1.0.into()),
+        ]);
+        match decode_shim(&old_reply) {
+            Ok(ShimMessage::Reply { code, missing, .. }) => {
+                assert_eq!(code, None);
+                assert!(missing.is_empty());
+            }
+            other => panic!("{other:?}"),
+        }
+        // A tablet without options decodes with none.
+        let tablet = map(vec![("type", "tablet".into()), ("id", 2.into())]);
+        assert!(matches!(
+            decode_daemon(&tablet),
+            Ok(DaemonMessage::Tablet { options, .. }) if options.is_empty()
+        ));
+        // Bounds: paths, missing, options, code, an empty language.
+        let many = |n: usize| rmpv::Value::Array((0..n).map(|i| format!("p{i}").into()).collect());
+        let too_many_paths = map(vec![
+            ("type", "check_animations".into()),
+            ("id", 3.into()),
+            ("paths", many(MAX_PATHS + 1)),
+        ]);
+        assert!(matches!(
+            decode_daemon(&too_many_paths),
+            Err(DecodeError::Invalid(_))
+        ));
+        let too_many_options = map(vec![
+            ("type", "tablet".into()),
+            ("id", 4.into()),
+            ("options", many(MAX_OPTIONS + 1)),
+        ]);
+        assert!(decode_daemon(&too_many_options).is_err());
+        let long_code = map(vec![
+            ("type", "reply".into()),
+            ("id", 5.into()),
+            ("ok", false.into()),
+            ("elapsed_ms", 1.0.into()),
+            ("code", "x".repeat(MAX_CODE_BYTES + 1).into()),
+        ]);
+        assert!(decode_shim(&long_code).is_err());
+        let missing = map(vec![
+            ("type", "reply".into()),
+            ("id", 6.into()),
+            ("ok", true.into()),
+            ("elapsed_ms", 1.0.into()),
+            ("missing", many(MAX_PATHS + 1)),
+        ]);
+        assert!(decode_shim(&missing).is_err());
+        let long_path = map(vec![
+            ("type", "check_animations".into()),
+            ("id", 7.into()),
+            (
+                "paths",
+                rmpv::Value::Array(vec!["a".repeat(MAX_TEXT_BYTES + 1).into()]),
+            ),
+        ]);
+        assert!(decode_daemon(&long_path).is_err());
+        let empty_language = map(vec![
+            ("type", "set_language".into()),
+            ("id", 8.into()),
+            ("language", "".into()),
+        ]);
+        assert!(decode_daemon(&empty_language).is_err());
+    }
+
+    #[test]
+    fn reply_codes_parse_and_unknown_is_failed() {
+        for c in [
+            ReplyCode::NaoqiDown,
+            ReplyCode::Grammar,
+            ReplyCode::Unsupported,
+            ReplyCode::Failed,
+        ] {
+            assert_eq!(ReplyCode::parse(Some(c.as_str())), c);
+        }
+        assert_eq!(ReplyCode::parse(None), ReplyCode::Failed);
+        assert_eq!(ReplyCode::parse(Some("bogus")), ReplyCode::Failed);
     }
 
     #[test]
@@ -443,6 +674,8 @@ mod tests {
             ok: true,
             error: None,
             elapsed_ms: f64::NAN,
+            code: None,
+            missing: vec![],
         });
         assert!(matches!(
             decode_shim(&reply_nan),

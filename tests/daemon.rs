@@ -564,3 +564,56 @@ fn sighup_reloads_personalities_from_the_assets_dir_and_refuses_a_bad_one() {
         rig.sim_transcript()
     );
 }
+
+#[test]
+fn animations_the_robot_lacks_are_logged_once_and_never_sent() {
+    let mut rig = daemon(
+        "anim",
+        &[
+            "--personality",
+            "extrovert",
+            "--profile",
+            "healthy",
+            "--time-scale",
+            "20",
+            "--sessions",
+            "1",
+            "--seed",
+            "5",
+        ],
+    );
+    let hey = "animations/Stand/Gestures/Hey_1";
+    let enth = "animations/Stand/Gestures/Enthusiastic_4";
+    let mut sim = rig.sim_with(
+        "healthy",
+        20.0,
+        5,
+        Some(1),
+        &["--missing-animation", hey, "--missing-animation", enth],
+    );
+    let status = wait_exit(&mut rig.daemon, Duration::from_secs(90));
+    let _ = wait_exit(&mut sim, Duration::from_secs(5));
+    assert!(status.is_some_and(|s| s.success()), "{}", rig.log());
+    let log = rig.log();
+    for m in [hey, enth] {
+        assert_eq!(
+            log.matches(&format!("animation {m} is not installed"))
+                .count(),
+            1,
+            "{m} logged once:\n{log}"
+        );
+    }
+    let sim_log = std::fs::read_to_string(rig.tmp.path("sim.log")).unwrap_or_default();
+    assert!(
+        sim_log.contains(", 0 missing animations run"),
+        "the daemon sent an animation the robot lacks:\n{sim_log}"
+    );
+    // The greeting's only gesture (Hey_1) is missing: the fallback tag runs.
+    let transcript = rig.sim_transcript();
+    let greeting = transcript
+        .lines()
+        .find(|l| l.contains("Pepper ["))
+        .unwrap_or_default();
+    assert!(greeting.contains("(explain)"), "{transcript}");
+    assert!(!transcript.contains(hey) && !transcript.contains(enth));
+}

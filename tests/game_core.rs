@@ -402,3 +402,85 @@ fn a_user_who_is_not_ready_or_silent_gets_a_goodbye_and_a_clean_end() {
         "a ready user plays on"
     );
 }
+
+#[test]
+fn the_language_is_set_once_per_session_and_after_a_resume() {
+    for lang in [Language::It, Language::En] {
+        let (sent, _, g) = play(Personality::Extrovert, lang, |q, r| Some(right(q, r, lang)));
+        assert!(g.finished());
+        let languages: Vec<&str> = sent
+            .iter()
+            .filter_map(|m| match m {
+                DaemonMessage::SetLanguage { language, .. } => Some(language.as_str()),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(
+            languages,
+            vec![lang.naoqi_name()],
+            "exactly once, the session's"
+        );
+        // Before the greeting, after the robot is taken over; given back at the end.
+        let first_say = sent
+            .iter()
+            .position(|m| matches!(m, DaemonMessage::Say { .. }))
+            .unwrap();
+        let set = sent
+            .iter()
+            .position(|m| matches!(m, DaemonMessage::SetLanguage { .. }))
+            .unwrap();
+        let take = sent
+            .iter()
+            .position(|m| matches!(m, DaemonMessage::Session { active: true, .. }))
+            .unwrap();
+        assert!(take < set && set < first_say);
+        assert!(matches!(
+            sent.last(),
+            Some(DaemonMessage::Session { active: false, .. })
+        ));
+        assert_eq!(
+            sent.iter()
+                .filter(|m| matches!(m, DaemonMessage::Session { .. }))
+                .count(),
+            2
+        );
+        // Each question goes to the tablet as its prompt and its options.
+        let recipe = Recipe::resolve("pasta-al-pomodoro").unwrap();
+        let q0 = &recipe.questions[0];
+        assert!(sent.iter().any(|m| matches!(m,
+            DaemonMessage::Tablet { text: Some(t), options, .. }
+                if t == q0.prompt(lang) && *options == q0.options(lang))));
+    }
+    // After a loss and a resume: set again, before the "welcome back".
+    let mut w = world(Personality::Extrovert);
+    let mut g = Game::new(
+        setup(Personality::Extrovert, Language::En),
+        timing(),
+        &mut ctx!(w),
+    );
+    w.now += Duration::from_millis(100);
+    let _ = g.tick(&mut ctx!(w));
+    let _ = g.on_link(false, &mut ctx!(w));
+    let back: Vec<DaemonMessage> = g
+        .on_link(true, &mut ctx!(w))
+        .into_iter()
+        .filter_map(|e| match e {
+            Effect::Send(m) => Some(m),
+            Effect::Record(_) => None,
+        })
+        .collect();
+    let set = back
+        .iter()
+        .position(
+            |m| matches!(m, DaemonMessage::SetLanguage { language, .. } if language == "English"),
+        )
+        .expect("set_language after the resume");
+    let resumed = back
+        .iter()
+        .position(|m| matches!(m, DaemonMessage::Say { meta: Some(m), .. } if m.stage == "resumed"))
+        .unwrap();
+    assert!(set < resumed);
+    assert!(back
+        .iter()
+        .any(|m| matches!(m, DaemonMessage::Session { active: true, .. })));
+}

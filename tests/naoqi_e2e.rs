@@ -789,17 +789,50 @@ fn whole_game(personality: &str, seed: u64) -> Vec<(i64, i64, i64)> {
     for (i, (m, _)) in asr.iter().enumerate() {
         if m == "setVocabulary" {
             assert!(
-                i >= 2
-                    && asr[i - 2].0 == "pause"
-                    && asr[i - 2].1[0] == true
-                    && asr[i - 1].0 == "setLanguage",
+                i >= 1 && asr[i - 1].0 == "pause" && asr[i - 1].1[0] == true,
                 "{:?}",
-                &asr[i.saturating_sub(2)..=i]
+                &asr[i.saturating_sub(1)..=i]
             );
             assert!(
                 asr[i + 1].0 == "pause" && asr[i + 1].1[0] == false,
                 "engine resumed after setVocabulary"
             );
+        }
+    }
+    // The language once per session, for speech and recognition, before
+    // the first word; no utterance switches it.
+    let language = match r.session()[0]["language"].as_str() {
+        Some("en") => "English",
+        _ => "Italian",
+    };
+    for service in ["ALTextToSpeech", "ALSpeechRecognition"] {
+        let sets: Vec<&Value> = calls
+            .iter()
+            .filter(|c| c["service"] == service && c["method"] == "setLanguage")
+            .collect();
+        assert_eq!(sets.len(), 1, "{service}.setLanguage once: {sets:?}");
+        assert_eq!(sets[0]["args"][0], language);
+        assert!(
+            sets[0]["t"].as_f64().unwrap_or(0.0) <= said[0].t,
+            "{service} language set before the greeting"
+        );
+    }
+    assert!(
+        calls
+            .iter()
+            .filter(|c| c["service"] == "ALTextToSpeech" && c["method"] == "say")
+            .all(|c| c["args"].as_array().is_some_and(|a| a.len() == 1)),
+        "say(text) only: the language is set once"
+    );
+    // Every animation path of both personalities was checked on the robot.
+    let checked: BTreeSet<&str> = calls
+        .iter()
+        .filter(|c| c["method"] == "isBehaviorInstalled")
+        .filter_map(|c| c["args"][0].as_str())
+        .collect();
+    for name in ["extrovert", "introvert"] {
+        for a in Personality::load(name).all_animations() {
+            assert!(checked.contains(a.as_str()), "{a} not checked");
         }
     }
     // SIGTERM: everything unsubscribed.
@@ -1141,6 +1174,18 @@ fn naoqi_restarts_mid_game_and_the_shim_reconnects() {
         .map(|v| v.as_str().unwrap().to_string())
         .collect();
     let said = says(&calls);
+    // The restarted NAOqi got the session's language again, before the
+    // "welcome back".
+    let set: Vec<f64> = calls
+        .iter()
+        .filter(|c| c["service"] == "ALTextToSpeech" && c["method"] == "setLanguage")
+        .filter_map(|c| c["t"].as_f64())
+        .collect();
+    assert!(
+        set.len() == 1 && said.first().is_some_and(|s| set[0] <= s.t),
+        "language after the NAOqi restart: {set:?}\n{}",
+        r.logs()
+    );
     assert!(
         said.first().is_some_and(|s| resumed.contains(&s.text)),
         "first words after the restart: {:?}\n{}",

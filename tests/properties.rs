@@ -201,6 +201,13 @@ fn shim_messages(rng: &mut Rng) -> Vec<ShimMessage> {
             ok: rng.chance(0.5),
             error: rng.chance(0.5).then(|| edge_text(rng)),
             elapsed_ms: finite(rng).abs(),
+            code: rng.chance(0.5).then(|| {
+                pick(rng, &["naoqi_down", "grammar", "unsupported", "failed", ""]).to_string()
+            }),
+            missing: {
+                let n = pick(rng, &[0u32, 1, 30]);
+                (0..n).map(|_| short_text(rng)).collect()
+            },
         },
     ]
 }
@@ -219,7 +226,6 @@ fn daemon_messages(rng: &mut Rng) -> Vec<DaemonMessage> {
         DaemonMessage::Say {
             id: rng.next_u64(),
             text: edge_text(rng),
-            language: pick(rng, &["Italian", "English"]).to_string(),
             volume: rng.next_u64() as u8,
             speed: rng.next_u64() as u16,
             pitch: rng.next_u64() as u16,
@@ -233,7 +239,6 @@ fn daemon_messages(rng: &mut Rng) -> Vec<DaemonMessage> {
         },
         DaemonMessage::SetVocabulary {
             id: rng.next_u64(),
-            language: "Italian".into(),
             words: {
                 let n = pick(rng, &[0u32, 1, 30, MAX_WORDS as u32]);
                 (0..n).map(|_| short_text(rng)).collect()
@@ -245,6 +250,25 @@ fn daemon_messages(rng: &mut Rng) -> Vec<DaemonMessage> {
             id: rng.next_u64(),
             text: rng.chance(0.5).then(|| edge_text(rng)),
             image: rng.chance(0.5).then(|| edge_text(rng)),
+            options: {
+                let n = pick(rng, &[0u32, 1, 4, wire::MAX_OPTIONS as u32]);
+                (0..n).map(|_| short_text(rng)).collect()
+            },
+        },
+        DaemonMessage::SetLanguage {
+            id: rng.next_u64(),
+            language: pick(rng, &["Italian", "English"]).to_string(),
+        },
+        DaemonMessage::CheckAnimations {
+            id: rng.next_u64(),
+            paths: {
+                let n = pick(rng, &[0u32, 1, 30, wire::MAX_PATHS as u32]);
+                (0..n).map(|_| short_text(rng)).collect()
+            },
+        },
+        DaemonMessage::Session {
+            id: rng.next_u64(),
+            active: rng.chance(0.5),
         },
     ]
 }
@@ -358,6 +382,8 @@ enum Kind {
     Any,
     Animation,
     OptMeta,
+    /// A reply code: nil or a string of at most MAX_CODE_BYTES.
+    OptCode,
 }
 
 use Kind::*;
@@ -393,6 +419,8 @@ const SHIM: &[MessageType] = &[
             ("ok", Bool, true),
             ("error", OptText, false),
             ("elapsed_ms", F64NonNeg, true),
+            ("code", OptCode, false),
+            ("missing", Strings(wire::MAX_PATHS, true), false),
         ],
     ),
 ];
@@ -414,7 +442,6 @@ const DAEMON: &[MessageType] = &[
         &[
             ("id", Uint(u64::MAX), true),
             ("text", Text(false), true),
-            ("language", Text(false), true),
             ("volume", Uint(u8::MAX as u64), true),
             ("speed", Uint(u16::MAX as u64), true),
             ("pitch", Uint(u16::MAX as u64), true),
@@ -434,7 +461,6 @@ const DAEMON: &[MessageType] = &[
         "set_vocabulary",
         &[
             ("id", Uint(u64::MAX), true),
-            ("language", Text(false), true),
             ("words", Strings(MAX_WORDS, true), true),
             ("word_spotting", Bool, true),
         ],
@@ -446,7 +472,23 @@ const DAEMON: &[MessageType] = &[
             ("id", Uint(u64::MAX), true),
             ("text", OptText, false),
             ("image", OptText, false),
+            ("options", Strings(wire::MAX_OPTIONS, true), false),
         ],
+    ),
+    (
+        "set_language",
+        &[("id", Uint(u64::MAX), true), ("language", Text(true), true)],
+    ),
+    (
+        "check_animations",
+        &[
+            ("id", Uint(u64::MAX), true),
+            ("paths", Strings(wire::MAX_PATHS, true), true),
+        ],
+    ),
+    (
+        "session",
+        &[("id", Uint(u64::MAX), true), ("active", Bool, true)],
     ),
 ];
 
@@ -530,6 +572,20 @@ fn field_value(rng: &mut Rng, kind: Kind) -> (Value, Verdict) {
                     3 => (Value::from(5), Invalid),
                     _ if matches!(kind, OptText) => (Value::Boolean(false), Invalid),
                     _ => (wrong_type(rng), Invalid),
+                }
+            }
+        }
+        OptCode => {
+            if !bad {
+                match rng.below(3) {
+                    0 => (Value::Nil, Valid),
+                    1 => (Value::from("x".repeat(wire::MAX_CODE_BYTES)), Valid),
+                    _ => (s(pick(rng, &["naoqi_down", "grammar", "unsupported", "failed"])), Valid),
+                }
+            } else {
+                match rng.below(2) {
+                    0 => (Value::from("x".repeat(wire::MAX_CODE_BYTES + 1)), Invalid),
+                    _ => (Value::from(5), Invalid),
                 }
             }
         }
@@ -768,7 +824,7 @@ fn every_message_type_round_trips_as_a_map() {
             daemon_types += 1;
         }
     }
-    assert_eq!((shim_types, daemon_types), (1200, 2100));
+    assert_eq!((shim_types, daemon_types), (1200, 3000));
 }
 
 fn write_value_is_map(b: &[u8]) -> bool {
@@ -1661,12 +1717,16 @@ fn fuzz_seeds_are_valid_inputs() {
             ok: true,
             error: None,
             elapsed_ms: 1200.0,
+            code: None,
+            missing: vec!["animations/Stand/Gestures/Hey_9".into()],
         },
         ShimMessage::Reply {
             id: 4,
             ok: false,
             error: Some("unsupported".into()),
             elapsed_ms: 0.0,
+            code: Some("unsupported".into()),
+            missing: vec![],
         },
     ]
     .into_iter()
@@ -1683,7 +1743,6 @@ fn fuzz_seeds_are_valid_inputs() {
         DaemonMessage::Say {
             id: 1,
             text: "Ciao!".into(),
-            language: "Italian".into(),
             volume: 80,
             speed: 100,
             pitch: 100,
@@ -1708,7 +1767,6 @@ fn fuzz_seeds_are_valid_inputs() {
         },
         DaemonMessage::SetVocabulary {
             id: 4,
-            language: "Italian".into(),
             words: vec!["si".into(), "no".into()],
             word_spotting: true,
         },
@@ -1717,6 +1775,19 @@ fn fuzz_seeds_are_valid_inputs() {
             id: 6,
             text: Some("Tiramisù".into()),
             image: Some("tiramisu.png".into()),
+            options: vec!["uova".into(), "zucchero".into()],
+        },
+        DaemonMessage::SetLanguage {
+            id: 7,
+            language: "Italian".into(),
+        },
+        DaemonMessage::CheckAnimations {
+            id: 8,
+            paths: vec!["animations/Stand/Gestures/Hey_1".into()],
+        },
+        DaemonMessage::Session {
+            id: 9,
+            active: true,
         },
     ]
     .into_iter()

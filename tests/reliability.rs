@@ -969,7 +969,7 @@ async fn fake_shim(
                     out.unanswered += 1;
                     continue;
                 }
-                let _ = push.send(send(ShimMessage::Reply { id, ok: true, error: None, elapsed_ms: 1.0 })).await;
+                let _ = push.send(send(ShimMessage::Reply { id, ok: true, error: None, elapsed_ms: 1.0, code: None, missing: vec![] })).await;
                 if let DaemonMessage::Say { meta: Some(meta), .. } = &cmd {
                     let word = match meta.stage.as_str() {
                         "ready" => Some("yes".to_string()),

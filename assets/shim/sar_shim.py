@@ -17,7 +17,7 @@ Usage
     python sar_shim.py [--qi-url URL] [--user U --password P]
                        [--events ENDPOINT] [--commands ENDPOINT]
                        [--name NAME] [--poll-hz HZ] [--heartbeat S]
-                       [--log-level LEVEL] [--event KEY ...]
+                       [--log-level LEVEL] [--event KEY ...] [--tablet-url URL]
 
 Options (each may also come from the environment variable in brackets,
 which is what the systemd units and `shim.env` use):
@@ -50,6 +50,9 @@ which is what the systemd units and `shim.env` use):
 --log-level LEVEL   debug, info, warning or error [SAR_SHIM_LOG_LEVEL];
                     default info. Logs go to stderr.
 --event KEY         one more ALMemory event to forward (repeatable).
+--tablet-url URL    the project's tablet page, shown with
+                    ALTabletService.showWebview(URL) [SAR_SHIM_TABLET_URL];
+                    default http://198.18.0.1/apps/sar-adapt/index.html.
 
 What it does
 ------------
@@ -66,18 +69,25 @@ What it does
   {"type": "event", "key": K, "value": V, "ts": unix_seconds}, converted
   to plain lists, numbers and strings; missing (None), non-finite or
   oversized values are skipped.
-- Commands, all through `_async=True` futures, each answered with exactly
-  one {"type": "reply", "id", "ok", "error", "elapsed_ms"} when the robot
-  has finished it (NAOqi's error text when it failed):
-  say -> ALTextToSpeech.say("\\vol=V\\ \\rspd=S\\ \\vct=P\\ " + text, language)
+- Commands (protocol 2), all through `_async=True` futures, each answered
+  with exactly one {"type": "reply", "id", "ok", "error", "elapsed_ms"}
+  (plus "code" when it failed: naoqi_down, grammar, unsupported or failed)
+  when the robot has finished it (NAOqi's error text when it failed):
+  say -> ALTextToSpeech.say("\\vol=V\\ \\rspd=S\\ \\vct=P\\ " + text)
   with V clamped to 0..100, S to 50..400, P to 50..200 (inline tags, so no
-  global TTS setting is changed); animate -> ALAnimationPlayer.run(path) or
-  runTag(tag); set_vocabulary -> ALSpeechRecognition pause(True),
-  setLanguage, setVocabulary(words, word_spotting), pause(False) (each
-  error reported; the engine is always resumed); stop_all ->
+  global TTS setting is changed), in the language set_language set;
+  animate -> ALAnimationPlayer.run(path) or runTag(tag); set_language ->
+  ALTextToSpeech.setLanguage, ALSpeechRecognition pause(True), setLanguage,
+  pause(False) (says and gestures sent after it wait for it);
+  set_vocabulary -> ALSpeechRecognition pause(True), setVocabulary(words,
+  word_spotting), pause(False) (each error reported; the engine is always
+  resumed); check_animations -> ALBehaviorManager.isBehaviorInstalled per
+  path, the reply's "missing" lists the absent ones; session -> the robot
+  taken over for a session and given back; stop_all ->
   ALTextToSpeech.stopAll() and the running animations cancelled; tablet ->
-  ALTabletService (showImage, executeJS on the shown webview) or
-  ok=false, error "unsupported" without it.
+  ALTabletService.showWebview(--tablet-url) once per NAOqi connection and
+  {text, image, options} as a JSON string raised as the ALMemory event
+  SarAdapt/Tablet (the page reads it), or code "unsupported" without it.
 - A bad command (not MessagePack, unknown type, missing, unknown or
   mistyped field) is answered with an error when it has an id, otherwise
   logged and counted. Nothing the daemon or NAOqi does stops the shim.
@@ -131,11 +141,13 @@ except ImportError:
     qi = None
 
 VERSION = "0.1.0"
-PROTOCOL = 1
+PROTOCOL = 2
 MAX_MESSAGE_BYTES = 64 * 1024
 MAX_DEPTH = 16
 MAX_TEXT_BYTES = 4096
 MAX_WORDS = 512
+MAX_PATHS = 512
+MAX_OPTIONS = 16
 MAX_PEOPLE = 8
 MAX_ERROR_CHARS = 1000
 
@@ -162,9 +174,23 @@ PERSON_LEAVES = [
 ]
 EXTRACTORS = ["ALPeoplePerception", "ALGazeAnalysis", "ALFaceCharacteristics"]
 
+# Commands run one after another on the sequencer thread; those in ORDERING
+# also hold back the says and gestures sent after them.
+SEQUENTIAL = ("set_vocabulary", "set_language", "check_animations", "session", "tablet")
+ORDERING = ("set_language", "session")
+
 VOLUME_RANGE = (0, 100)
 SPEED_RANGE = (50, 400)
 PITCH_RANGE = (50, 200)
+
+# Reply codes (`code` of a failed reply).
+CODE_NAOQI_DOWN = "naoqi_down"
+CODE_GRAMMAR = "grammar"
+CODE_UNSUPPORTED = "unsupported"
+CODE_FAILED = "failed"
+
+TABLET_EVENT = "SarAdapt/Tablet"
+DEFAULT_TABLET_URL = "http://198.18.0.1/apps/sar-adapt/index.html"
 
 BACKOFF_FIRST = 0.5
 BACKOFF_MAX = 10.0
@@ -319,6 +345,8 @@ _TEXT = "text"
 _BOOL = "bool"
 _NUM = "number"
 _WORDS = "words"
+_PATHS = "paths"
+_OPTIONS = "options"
 _META = "meta"
 _OPT_TEXT = "optional text"
 
@@ -327,14 +355,17 @@ _OPT_TEXT = "optional text"
 SCHEMAS = {
     "hello": [("protocol", _INT), ("software", _TEXT)],
     "heartbeat": [("seq", _INT), ("ts", _NUM)],
-    "say": [("id", _INT), ("text", _TEXT), ("language", _TEXT), ("volume", _INT), ("speed", _INT),
-            ("pitch", _INT), ("meta", _META)],
+    "say": [("id", _INT), ("text", _TEXT), ("volume", _INT), ("speed", _INT), ("pitch", _INT),
+            ("meta", _META)],
     "animate": [("id", _INT), ("animation", _TEXT), ("kind", _TEXT), ("meta", _META)],
-    "set_vocabulary": [("id", _INT), ("language", _TEXT), ("words", _WORDS), ("word_spotting", _BOOL)],
+    "set_vocabulary": [("id", _INT), ("words", _WORDS), ("word_spotting", _BOOL)],
+    "set_language": [("id", _INT), ("language", _TEXT)],
+    "check_animations": [("id", _INT), ("paths", _PATHS)],
+    "session": [("id", _INT), ("active", _BOOL)],
     "stop_all": [("id", _INT)],
-    "tablet": [("id", _INT), ("text", _OPT_TEXT), ("image", _OPT_TEXT)],
+    "tablet": [("id", _INT), ("text", _OPT_TEXT), ("image", _OPT_TEXT), ("options", _OPTIONS)],
 }
-OPTIONAL = set(["meta", "text@tablet", "image@tablet"])
+OPTIONAL = set(["meta", "text@tablet", "image@tablet", "options@tablet"])
 
 
 def _check_text(name, v):
@@ -365,11 +396,14 @@ def _check_field(name, kind, v):
         return _check_text(name, v)
     if kind == _OPT_TEXT:
         return None if v is None else _check_text(name, v)
-    if kind == _WORDS:
+    if kind in (_WORDS, _PATHS, _OPTIONS):
+        limit = {_WORDS: MAX_WORDS, _PATHS: MAX_PATHS, _OPTIONS: MAX_OPTIONS}[kind]
+        if kind == _OPTIONS and v is None:
+            return []
         if not isinstance(v, list):
             raise Invalid("`%s` is not a list" % name)
-        if len(v) > MAX_WORDS:
-            raise Invalid("more than %d words" % MAX_WORDS)
+        if len(v) > limit:
+            raise Invalid("more than %d %s" % (limit, name))
         return [_check_text(name, w) for w in v]
     if kind == _META:
         if v is not None and not isinstance(v, dict):
@@ -401,7 +435,7 @@ def check_command(obj):
         for name, fkind in schema:
             if name not in obj:
                 if name in OPTIONAL or (name + "@" + kind) in OPTIONAL:
-                    fields[name] = None
+                    fields[name] = [] if fkind == _OPTIONS else None
                     continue
                 raise Invalid("`%s` without `%s`" % (kind, name))
             fields[name] = _check_field(name, fkind, obj[name])
@@ -521,7 +555,7 @@ class Shim(object):
             return
         self._wake()
 
-    def reply(self, cmd_id, ok, error, t0):
+    def reply(self, cmd_id, ok, error, t0, code=None, missing=None):
         elapsed = max(0.0, (monotonic() - t0) * 1000.0)
         msg = {
             "type": "reply",
@@ -530,7 +564,12 @@ class Shim(object):
             "error": None if ok else one_line(error or u"error"),
             "elapsed_ms": float(elapsed),
         }
-        log.debug("reply %s ok=%s %.0f ms %s", cmd_id, ok, elapsed, "" if ok else error)
+        if not ok:
+            msg["code"] = code or CODE_FAILED
+        if missing is not None:
+            msg["missing"] = list(missing)
+        log.debug("reply %s ok=%s %.0f ms %s", cmd_id, ok, elapsed,
+                  "" if ok else "%s: %s" % (msg["code"], msg["error"]))
         self.send_control(msg)
 
     def hello(self):
@@ -646,7 +685,7 @@ class Shim(object):
             cmd_id = getattr(e, "cmd_id", None)
             self.ratelog(logging.WARNING, "bad", "bad message from the daemon: %s", e)
             if cmd_id is not None:
-                self.reply(cmd_id, False, "bad command: %s" % e, monotonic())
+                self.reply(cmd_id, False, "bad command: %s" % e, monotonic(), CODE_FAILED)
             return
         if kind == "heartbeat":
             return
@@ -740,6 +779,11 @@ class Robot(object):
         self.jobs = queue.Queue()
         self.thread = None
         self.worker = None
+        # set_language / session jobs queued or running: a say or gesture
+        # waits behind them.
+        self.ordering = 0
+        self.language = None  # set by set_language, per NAOqi connection
+        self.page_shown = False
 
     # -- state visible to the main thread --
 
@@ -848,7 +892,7 @@ class Robot(object):
             except Exception as e:
                 log.debug("no disconnected signal: %s", e)
             names = ["ALMemory", "ALTextToSpeech", "ALAnimationPlayer", "ALSpeechRecognition",
-                     "ALTabletService", "ALSystem"] + EXTRACTORS
+                     "ALTabletService", "ALSystem", "ALBehaviorManager"] + EXTRACTORS
             services = {}
             for name in names:
                 try:
@@ -880,6 +924,8 @@ class Robot(object):
             self.extractors = extractors
             self.asr_subscribed = asr_subscribed
             self.people = []
+            self.language = None
+            self.page_shown = False
         log.info("connected to NAOqi %s at %s: %d events, %d extractors, speech recognition %s, tablet %s",
                  version or "(unknown version)", self.opts.qi_url, len(subscribers), len(extractors),
                  "subscribed" if asr_subscribed else "not subscribed",
@@ -1087,36 +1133,43 @@ class Robot(object):
             return
         self.shim.reply(cmd_id, True, None, t0)
 
-    def _answer(self, key, ok, error):
+    def _answer(self, key, ok, error, code=None, missing=None):
         with self.lock:
             entry = self.pending.pop(key, None)
         if entry is not None:
-            self.shim.reply(entry[0], ok, error, entry[1])
+            self.shim.reply(entry[0], ok, error, entry[1], code, missing)
 
-    def _fail_pending(self, why):
+    def _fail_pending(self, why, code=CODE_NAOQI_DOWN):
         with self.lock:
             entries = list(self.pending.items())
             self.pending = {}
         for _, (cmd_id, t0, _fut, _kind) in entries:
-            self.shim.reply(cmd_id, False, why, t0)
+            self.shim.reply(cmd_id, False, why, t0, code)
 
     def execute(self, kind, f, t0):
         cmd_id = f["id"]
         if kind == "tablet" and self.connected() and not self.has_tablet():
-            self.shim.reply(cmd_id, False, "unsupported", t0)
+            self.shim.reply(cmd_id, False, "unsupported", t0, CODE_UNSUPPORTED)
             return
         if not self.connected():
-            self.shim.reply(cmd_id, False, "NAOqi not connected", t0)
+            self.shim.reply(cmd_id, False, "NAOqi not connected", t0, CODE_NAOQI_DOWN)
             return
         key = self._track(cmd_id, t0, kind)
         try:
-            if kind == "say":
+            if kind in ("say", "animate") and self._ordering_pending():
+                # A say or gesture after set_language or session runs after
+                # them (in the language set, on a robot taken over).
+                self.jobs.put((kind, key, f))
+            elif kind == "say":
                 self._say(key, f)
             elif kind == "animate":
                 self._animate(key, f)
             elif kind == "stop_all":
                 self._stop_all(key)
-            elif kind in ("set_vocabulary", "tablet"):
+            elif kind in SEQUENTIAL:
+                if kind in ORDERING:
+                    with self.lock:
+                        self.ordering += 1
                 self.jobs.put((kind, key, f))
             else:
                 self._answer(key, False, "unknown command type `%s`" % kind)
@@ -1125,17 +1178,19 @@ class Robot(object):
             if not self._session_ok():
                 self.lost.set()
 
+    def _ordering_pending(self):
+        with self.lock:
+            return self.ordering > 0
+
     def _say(self, key, f):
         tts = self.service("ALTextToSpeech")
         if tts is None:
-            self._answer(key, False, "ALTextToSpeech not available")
+            self._answer(key, False, "ALTextToSpeech not available", CODE_UNSUPPORTED)
             return
+        # In the language set once per session (set_language): say(text,
+        # language) would switch the voice for every utterance.
         text = tagged_text(f["text"], f["volume"], f["speed"], f["pitch"])
-        if f["language"]:
-            fut = tts.say(to_native(text), to_native(f["language"]), _async=True)
-        else:
-            fut = tts.say(to_native(text), _async=True)
-        self._attach(key, fut)
+        self._attach(key, tts.say(to_native(text), _async=True))
 
     def _animate(self, key, f):
         player = self.service("ALAnimationPlayer")
@@ -1183,22 +1238,35 @@ class Robot(object):
                 return
             kind, key, f = job
             try:
-                if kind == "set_vocabulary":
+                if kind == "say":
+                    self._say(key, f)
+                elif kind == "animate":
+                    self._animate(key, f)
+                elif kind == "set_vocabulary":
                     self._set_vocabulary(key, f)
+                elif kind == "set_language":
+                    self._set_language(key, f)
+                elif kind == "check_animations":
+                    self._check_animations(key, f)
+                elif kind == "session":
+                    self._session(key, f)
                 else:
                     self._tablet(key, f)
             except Exception as e:
                 self._answer(key, False, qi_error_text(e))
+            finally:
+                if kind in ORDERING:
+                    with self.lock:
+                        self.ordering = max(0, self.ordering - 1)
 
     def _set_vocabulary(self, key, f):
         asr = self.service("ALSpeechRecognition")
         if asr is None:
-            self._answer(key, False, "ALSpeechRecognition not available")
+            self._answer(key, False, "ALSpeechRecognition not available", CODE_UNSUPPORTED)
             return
         errors = []
         steps = [
             ("pause(True)", lambda: asr.pause(True, _async=True)),
-            ("setLanguage", lambda: asr.setLanguage(to_native(f["language"]), _async=True)),
             ("setVocabulary", lambda: asr.setVocabulary([to_native(w) for w in f["words"]],
                                                         bool(f["word_spotting"]), _async=True)),
         ]
@@ -1217,22 +1285,82 @@ class Robot(object):
         else:
             self._answer(key, True, None)
 
-    def _tablet(self, key, f):
-        tablet = self.service("ALTabletService")
-        if tablet is None:
-            self._answer(key, False, "unsupported")
+    def _set_language(self, key, f):
+        """ALTextToSpeech's and ALSpeechRecognition's language, once per
+        session (and after a resume): the recogniser paused around it."""
+        language = f["language"]
+        tts = self.service("ALTextToSpeech")
+        asr = self.service("ALSpeechRecognition")
+        errors = []
+        try:
+            wait(tts.setLanguage(to_native(language), _async=True))
+        except Exception as e:
+            errors.append("ALTextToSpeech.setLanguage: %s" % qi_error_text(e))
+        if asr is not None:
+            try:
+                wait(asr.pause(True, _async=True))
+                wait(asr.setLanguage(to_native(language), _async=True))
+            except Exception as e:
+                errors.append("ALSpeechRecognition.setLanguage: %s" % qi_error_text(e))
+            finally:
+                try:
+                    wait(asr.pause(False, _async=True))
+                except Exception as e:
+                    errors.append("pause(False): %s" % qi_error_text(e))
+        if errors:
+            self._answer(key, False, "; ".join(errors))
             return
-        if f["image"]:
-            wait(tablet.showImage(to_native(f["image"]), _async=True))
-        if f["text"]:
-            js = ("(function(){var d=document.getElementById('sar-adapt');"
-                  "if(!d){d=document.createElement('pre');d.id='sar-adapt';"
-                  "d.style.fontSize='40px';d.style.whiteSpace='pre-wrap';document.body.appendChild(d);}"
-                  "d.textContent=%s;})();" % json.dumps(f["text"]))
-            wait(tablet.showWebview(_async=True))
-            wait(tablet.executeJS(to_native(js), _async=True))
-        if not f["image"] and not f["text"]:
-            wait(tablet.hideWebview(_async=True))
+        with self.lock:
+            self.language = language
+        log.info("language: %s", language)
+        self._answer(key, True, None)
+
+    def _check_animations(self, key, f):
+        """Which of the paths ALBehaviorManager does not have installed."""
+        bm = self.service("ALBehaviorManager")
+        if bm is None:
+            self._answer(key, False, "ALBehaviorManager not available", CODE_UNSUPPORTED)
+            return
+        missing = []
+        for path in f["paths"]:
+            try:
+                installed = bool(wait(bm.isBehaviorInstalled(to_native(path), _async=True)))
+            except Exception as e:
+                if not self._session_ok():
+                    raise
+                self.shim.ratelog(logging.WARNING, "installed", "isBehaviorInstalled(%s) failed: %s",
+                                  one_line(path, 200), qi_error_text(e))
+                installed = False
+            if not installed:
+                missing.append(path)
+        if missing:
+            log.warning("%d of %d animations are not installed: %s", len(missing), len(f["paths"]),
+                        ", ".join(one_line(m, 200) for m in missing))
+        self._answer(key, True, None, missing=missing)
+
+    def _session(self, key, f):
+        self._answer(key, True, None)
+
+    def _tablet(self, key, f):
+        """The project's page (showWebview(url), once per NAOqi connection)
+        gets {text, image, options} as a JSON string through ALMemory."""
+        tablet = self.service("ALTabletService")
+        mem = self.service("ALMemory")
+        if tablet is None:
+            self._answer(key, False, "unsupported", CODE_UNSUPPORTED)
+            return
+        with self.lock:
+            shown = self.page_shown
+        if not shown:
+            url = to_native(self.opts.tablet_url)
+            if wait(tablet.showWebview(url, _async=True)) is False:
+                self._answer(key, False, "showWebview(%s) returned false" % self.opts.tablet_url)
+                return
+            with self.lock:
+                self.page_shown = True
+        page = json.dumps({"text": f["text"], "image": f["image"], "options": f["options"]},
+                          ensure_ascii=True, sort_keys=True)
+        wait(mem.raiseEvent(to_native(TABLET_EVENT), to_native(page), _async=True))
         self._answer(key, True, None)
 
 
@@ -1296,6 +1424,9 @@ def parse_args(argv):
                    help="log level [SAR_SHIM_LOG_LEVEL] (default info); logs go to stderr")
     p.add_argument("--event", action="append", default=[], metavar="KEY",
                    help="one more ALMemory event to forward (repeatable)")
+    p.add_argument("--tablet-url", default=env("SAR_SHIM_TABLET_URL") or DEFAULT_TABLET_URL,
+                   help="the project's tablet page, shown with ALTabletService.showWebview "
+                        "[SAR_SHIM_TABLET_URL] (default %(default)s)")
     p.add_argument("--version", action="version", version="sar_shim " + VERSION)
     opts = p.parse_args(argv)
     if not (0.5 <= opts.poll_hz <= 100):

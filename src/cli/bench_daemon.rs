@@ -166,6 +166,7 @@ async fn play(dir: &Path, games: u32, recipe: &Recipe) -> Result<Vec<f64>, Strin
     let mut answered_at: Option<Instant> = None;
     let mut goodbyes = 0;
     let mut last_hb = Instant::now();
+    let mut lang = Language::It;
     let deadline = Instant::now() + Duration::from_secs(120 * games as u64);
     while goodbyes < games && Instant::now() < deadline {
         if last_hb.elapsed() > Duration::from_millis(400) {
@@ -210,16 +211,20 @@ async fn play(dir: &Path, games: u32, recipe: &Recipe) -> Result<Vec<f64>, Strin
                 ok: true,
                 error: None,
                 elapsed_ms: 0.0,
+                code: None,
+                missing: vec![],
             }))
             .await
             .map_err(|e| e.to_string())?;
         }
-        if let (DaemonMessage::Say { language, .. }, Some(meta)) = (&m, stage) {
-            let lang = if language == "Italian" {
+        if let DaemonMessage::SetLanguage { language, .. } = &m {
+            lang = if language == "Italian" {
                 Language::It
             } else {
                 Language::En
             };
+        }
+        if let (DaemonMessage::Say { .. }, Some(meta)) = (&m, stage) {
             let words = match meta.stage.as_str() {
                 "ready" => Some(if lang == Language::It {
                     "sì".to_string()

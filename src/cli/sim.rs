@@ -40,6 +40,10 @@ pub struct Args {
     /// Write what the simulated user really was, per question, as JSON Lines at the end.
     #[arg(long, value_name = "FILE")]
     truth: Option<PathBuf>,
+    /// An animation path this simulated robot does not have (repeatable):
+    /// the shim's check reports it, and running it fails as on NAOqi.
+    #[arg(long = "missing-animation", value_name = "PATH")]
+    missing_animations: Vec<String>,
 }
 
 pub fn run(a: Args) -> Outcome {
@@ -55,18 +59,20 @@ pub fn run(a: Args) -> Outcome {
         recipes: Vec::new(),
         handle_signals: true,
         stop: None,
+        missing_animations: a.missing_animations,
     };
     opts.check().map_err(Failure::Input)?;
     super::init_logging(if opts.transcript { "warn" } else { "info" });
     let s = sim::run(opts).map_err(Failure::Runtime)?;
     eprintln!(
-        "sar-adapt sim: stopped ({}): {} commands, {} replies, {} malformed, {} questions, {} sessions",
+        "sar-adapt sim: stopped ({}): {} commands, {} replies, {} malformed, {} questions, {} sessions, {} missing animations run",
         s.reason,
         s.commands,
         s.replies,
         s.malformed,
         s.truths.len(),
-        s.counters.goodbyes
+        s.counters.goodbyes,
+        s.counters.missing_animations_run
     );
     Ok(())
 }

@@ -35,6 +35,7 @@ use crate::session::Record;
 use crate::wire::{DaemonMessage, ShimMessage, PROTOCOL_VERSION};
 use link::{Link, LinkCounters};
 use log::{debug, error, info, warn};
+use std::collections::BTreeSet;
 use std::path::PathBuf;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use tokio::signal::unix::{signal, SignalKind};
@@ -136,9 +137,39 @@ fn caregiver_text(v: &rmpv::Value) -> Option<String> {
 
 struct Assets {
     engagement: EngagementParams,
+    /// The profiles the game renders with: the loaded ones, less the
+    /// animations this robot lacks ([`Assets::without`]).
     personalities: Vec<(Personality, PersonalityProfile)>,
+    /// The profiles as loaded.
+    loaded: Vec<(Personality, PersonalityProfile)>,
     recipe: Recipe,
 }
+
+impl Assets {
+    /// Every animation path of both personalities (what `check_animations` asks).
+    fn animation_paths(&self) -> Vec<String> {
+        let mut all = BTreeSet::new();
+        for (_, p) in &self.loaded {
+            all.extend(p.animation_paths());
+        }
+        all.into_iter().collect()
+    }
+
+    /// Renders from now on without the animations in `missing`.
+    fn without(&mut self, missing: &BTreeSet<String>) {
+        self.personalities = self
+            .loaded
+            .iter()
+            .map(|(k, p)| (*k, p.without_animations(missing)))
+            .collect();
+    }
+}
+
+/// Command ids the shell uses itself (`check_animations`), far from the
+/// game's (which count from 1 per session).
+const SHELL_IDS: u64 = 1 << 48;
+/// How long a session start waits for the animation check's reply.
+const ANIMATION_CHECK_WAIT: Duration = Duration::from_secs(3);
 
 /// Loads the personalities and the recipe: from `daemon.assets_dir` when
 /// set (`personalities/<name>.toml`, `recipes/<id>.toml`), else the ones
@@ -169,6 +200,7 @@ fn load_assets(cfg: &Config) -> Result<Assets, String> {
     .map_err(|e| e.to_string())?;
     Ok(Assets {
         engagement,
+        loaded: personalities.clone(),
         personalities,
         recipe,
     })
@@ -241,6 +273,12 @@ struct Shell {
     profile: Profile,
     personality: Personality,
     stop_reason: Option<&'static str>,
+    /// The animation check in flight: its id and when it was sent.
+    animation_check: Option<(u64, Duration)>,
+    next_shell_id: u64,
+    /// Animations the robot lacks (its last check), and those logged so far.
+    missing_animations: BTreeSet<String>,
+    logged_missing: BTreeSet<String>,
 }
 
 /// Builds a game context from the shell's parts (a macro, so that the
@@ -364,6 +402,10 @@ async fn main_loop(cfg: Config, opts: RunOptions) -> Result<RunSummary, String> 
         profile: Profile::Healthy,
         personality: Personality::Extrovert,
         stop_reason: None,
+        animation_check: None,
+        next_shell_id: SHELL_IDS,
+        missing_animations: BTreeSet::new(),
+        logged_missing: BTreeSet::new(),
     };
 
     // Control messages (replies, hellos) are handled the moment they
@@ -440,6 +482,7 @@ impl Shell {
                     );
                 }
                 self.link_up = true;
+                self.check_animations(now);
                 if let Some(g) = self.game.as_mut() {
                     effects.extend(g.on_link(true, &mut ctx!(self, now)));
                 }
@@ -454,7 +497,18 @@ impl Shell {
                 id,
                 ok,
                 error,
+                missing,
+                ..
+            } if self.animation_check.is_some_and(|(c, _)| c == id) => {
+                self.animation_check = None;
+                self.animations_checked(ok, error, missing);
+            }
+            ShimMessage::Reply {
+                id,
+                ok,
+                error,
                 elapsed_ms,
+                ..
             } => {
                 if !ok {
                     debug!(
@@ -526,6 +580,45 @@ impl Shell {
         }
     }
 
+    /// Asks the shim which of both personalities' animations this robot
+    /// lacks (after every hello: a reconnected NAOqi may be another robot,
+    /// or have had packages removed).
+    fn check_animations(&mut self, now: Duration) {
+        let id = self.next_shell_id;
+        self.next_shell_id += 1;
+        self.animation_check = Some((id, now));
+        self.link.send(&DaemonMessage::CheckAnimations {
+            id,
+            paths: self.assets.animation_paths(),
+        });
+    }
+
+    /// The reply to the animation check: each missing path is logged once
+    /// (per daemon run) and rendered from now on as a fallback gesture.
+    fn animations_checked(&mut self, ok: bool, error: Option<String>, missing: Vec<String>) {
+        if !ok {
+            warn!(
+                "cannot check which animations the robot has ({}): assuming all are installed",
+                error.unwrap_or_default()
+            );
+            return;
+        }
+        let asked: BTreeSet<String> = self.assets.animation_paths().into_iter().collect();
+        let missing: BTreeSet<String> = missing.into_iter().filter(|m| asked.contains(m)).collect();
+        for m in &missing {
+            if self.logged_missing.insert(m.clone()) {
+                warn!("animation {m} is not installed on this robot: a fallback gesture is used instead");
+            }
+        }
+        if missing != self.missing_animations {
+            if missing.is_empty() {
+                info!("every animation of both personalities is installed");
+            }
+            self.missing_animations = missing;
+            self.assets.without(&self.missing_animations);
+        }
+    }
+
     /// The fixed-rate tick: everything driven by time.
     fn tick(&mut self) {
         let now = self.now();
@@ -563,8 +656,9 @@ impl Shell {
                 info!("reloaded personalities and recipe: they apply from the next session");
                 self.pending_assets = Some(a);
             }
-            Ok(a) => {
+            Ok(mut a) => {
                 info!("reloaded personalities and recipe");
+                a.without(&self.missing_animations);
                 self.assets = a;
             }
             Err(e) => error!("SIGHUP: {e}; keeping the current personalities and recipe"),
@@ -585,7 +679,16 @@ impl Shell {
         if now.saturating_sub(since) < self.set.start_delay && !self.caregiver.start {
             return;
         }
-        if let Some(a) = self.pending_assets.take() {
+        // The first session after a hello waits (briefly) for the animation
+        // check, so that its first gesture already avoids missing paths.
+        if self
+            .animation_check
+            .is_some_and(|(_, sent)| now.saturating_sub(sent) < ANIMATION_CHECK_WAIT)
+        {
+            return;
+        }
+        if let Some(mut a) = self.pending_assets.take() {
+            a.without(&self.missing_animations);
             self.assets = a;
         }
         let s = &self.cfg.session;

@@ -30,7 +30,14 @@
 //!   time; a `say` arriving while another is spoken waits (as in
 //!   ALTextToSpeech). The reply is sent when speech ends.
 //! - `animate`: 2 to 4 s (scaled), in parallel with speech.
-//! - `set_vocabulary`, `tablet`: about 20 ms (scaled).
+//! - `set_vocabulary`, `tablet`, `session`: about 20 ms (scaled).
+//! - `set_language`: the language later utterances are spoken and answered
+//!   in (`Italian`, `English`; another is refused, as NAOqi refuses a
+//!   language that is not installed); a `say` before any `set_language` is
+//!   counted as unexpected and spoken in Italian.
+//! - `check_animations`: replies with the paths the sim was told are
+//!   missing ([`SimUser::set_missing_animations`]); an `animate` of such a
+//!   path fails as ALAnimationPlayer does (and is counted).
 //! - `stop_all`: replies at once; the utterance being spoken is cut (its
 //!   reply is `ok`), queued ones are dropped (reply `ok = false`, error
 //!   `stopped`), running animations end (`ok`).
@@ -160,6 +167,8 @@ pub struct SimCounters {
     pub goodbyes: u32,
     /// Commands whose context made no sense (logged, otherwise ignored).
     pub unexpected: u64,
+    /// `animate` commands naming a path that is not installed.
+    pub missing_animations_run: u64,
 }
 
 type Key = (Duration, u64);
@@ -230,6 +239,10 @@ pub struct SimUser {
     recipes: BTreeMap<String, Option<Recipe>>,
     transcript: Vec<String>,
     counters: SimCounters,
+    /// The language set by `set_language`.
+    language: Option<Language>,
+    /// Animation paths this robot lacks.
+    missing: BTreeSet<String>,
 }
 
 fn level(i: usize) -> Engagement {
@@ -350,7 +363,14 @@ impl SimUser {
             recipes: BTreeMap::new(),
             transcript: Vec::new(),
             counters: SimCounters::default(),
+            language: None,
+            missing: BTreeSet::new(),
         }
+    }
+
+    /// Animation paths this simulated robot does not have installed.
+    pub fn set_missing_animations<I: IntoIterator<Item = String>>(&mut self, paths: I) {
+        self.missing = paths.into_iter().collect();
     }
 
     /// Makes a recipe known without loading it by id (a recipe from a file
@@ -435,18 +455,14 @@ impl SimUser {
             DaemonMessage::Say {
                 id,
                 text,
-                language,
                 volume,
                 speed,
                 pitch,
                 meta,
             } => {
-                let lang = Language::from_code(language).unwrap_or_else(|| {
+                let lang = self.language.unwrap_or_else(|| {
                     self.counters.unexpected += 1;
-                    warn!(
-                        "say {id}: unknown language `{}`, taking Italian",
-                        short(language, 30)
-                    );
+                    warn!("say {id} before any set_language: speaking Italian");
                     Language::It
                 });
                 self.on_say_received(meta.as_ref());
@@ -477,6 +493,15 @@ impl SimUser {
                     self.start_next_speech(t);
                 }
             }
+            DaemonMessage::Animate { id, animation, .. } if self.missing.contains(animation) => {
+                self.counters.missing_animations_run += 1;
+                warn!("animate {id}: {} is not installed", short(animation, 80));
+                let error = format!(
+                    "ALAnimationPlayer::run: no animation at {}",
+                    short(animation, 200)
+                );
+                self.reply_failed(&mut out, *id, error, Duration::ZERO);
+            }
             DaemonMessage::Animate { id, animation, .. } => {
                 let d = 2.0 + 2.0 * self.rng.f64();
                 self.last_animation = Some(animation.clone());
@@ -492,15 +517,7 @@ impl SimUser {
                 id,
                 words,
                 word_spotting,
-                language,
             } => {
-                if Language::from_code(language).is_none() {
-                    self.counters.unexpected += 1;
-                    warn!(
-                        "set_vocabulary {id}: unknown language `{}`",
-                        short(language, 30)
-                    );
-                }
                 self.vocabulary = words.clone();
                 self.word_spotting = *word_spotting;
                 self.schedule(
@@ -511,7 +528,55 @@ impl SimUser {
                     },
                 );
             }
-            DaemonMessage::Tablet { id, text, image } => {
+            DaemonMessage::SetLanguage { id, language } => match Language::from_code(language) {
+                Some(l) => {
+                    self.language = Some(l);
+                    self.schedule(
+                        t + self.scaled(QUICK_S),
+                        Job::Done {
+                            id: *id,
+                            received: t,
+                        },
+                    );
+                }
+                None => {
+                    self.counters.unexpected += 1;
+                    let error = format!(
+                        "ALTextToSpeech::setLanguage: language {} is not installed",
+                        short(language, 30)
+                    );
+                    warn!("set_language {id}: {error}");
+                    self.reply_failed(&mut out, *id, error, Duration::ZERO);
+                }
+            },
+            DaemonMessage::CheckAnimations { id, paths } => {
+                let missing: Vec<String> = paths
+                    .iter()
+                    .filter(|p| self.missing.contains(*p))
+                    .cloned()
+                    .collect();
+                self.counters.replies += 1;
+                out.push(ShimMessage::Reply {
+                    id: *id,
+                    ok: true,
+                    error: None,
+                    elapsed_ms: 0.0,
+                    code: None,
+                    missing,
+                });
+            }
+            DaemonMessage::Session { id, .. } => {
+                self.schedule(
+                    t + self.scaled(QUICK_S),
+                    Job::Done {
+                        id: *id,
+                        received: t,
+                    },
+                );
+            }
+            DaemonMessage::Tablet {
+                id, text, image, ..
+            } => {
                 let shown = match (text, image) {
                     (Some(x), _) => short(x.lines().next().unwrap_or(""), 60),
                     (None, Some(i)) => format!("image {}", short(i, 50)),
@@ -632,12 +697,25 @@ impl SimUser {
         elapsed: Duration,
     ) {
         self.counters.replies += 1;
+        let code = if ok { None } else { Some("failed".to_string()) };
         out.push(ShimMessage::Reply {
             id,
             ok,
             error,
             elapsed_ms: ms(elapsed),
+            code,
+            missing: Vec::new(),
         });
+    }
+
+    fn reply_failed(
+        &mut self,
+        out: &mut Vec<ShimMessage>,
+        id: u64,
+        error: String,
+        elapsed: Duration,
+    ) {
+        self.reply(out, id, false, Some(error), elapsed);
     }
 
     fn event(&mut self, out: &mut Vec<ShimMessage>, t: Duration, key: String, value: Value) {
@@ -1205,7 +1283,6 @@ mod tests {
         DaemonMessage::Say {
             id,
             text: text.into(),
-            language: "Italian".into(),
             volume: 80,
             speed,
             pitch: 100,
@@ -1274,7 +1351,6 @@ mod tests {
             &mut s,
             DaemonMessage::SetVocabulary {
                 id: 1,
-                language: "Italian".into(),
                 words: vec!["aglio".into()],
                 word_spotting: false,
             },
@@ -1603,7 +1679,6 @@ mod tests {
                 &mut s,
                 DaemonMessage::SetVocabulary {
                     id,
-                    language: "Italian".into(),
                     words: question.vocabulary(Language::It),
                     word_spotting: k % 2 == 0,
                 },
@@ -1698,7 +1773,6 @@ mod tests {
             &mut s,
             DaemonMessage::SetVocabulary {
                 id: 1,
-                language: "Italian".into(),
                 words: answer::yes_no_vocabulary(Language::It),
                 word_spotting: true,
             },
@@ -1790,7 +1864,6 @@ mod tests {
                 &mut s,
                 DaemonMessage::SetVocabulary {
                     id,
-                    language: "Italian".into(),
                     words: question.vocabulary(Language::It),
                     word_spotting: true,
                 },
@@ -1941,6 +2014,7 @@ mod tests {
     #[test]
     fn malformed_or_unexpected_commands_never_panic_and_all_get_replies() {
         let mut s = SimUser::new(&healthy(), 77, 3.0, 0.0);
+        s.set_missing_animations(["animations/Stand/Gestures/Gone_1".to_string()]);
         let mut rng = Rng::seeded(1234);
         let stages = [
             "question", "feedback", "ready", "goodbye", "greeting", "resumed", "", "zzz",
@@ -1971,8 +2045,6 @@ mod tests {
                         text: ["", "ciao", "\\vol=90\\ Brava!", "\\\\\\", &"x".repeat(4000)]
                             [rng.below(5) as usize]
                             .into(),
-                        language: ["Italian", "English", "Klingon", ""][rng.below(4) as usize]
-                            .into(),
                         volume: rng.below(256) as u8,
                         speed: [0, 50, 100, 400, u16::MAX][rng.below(5) as usize],
                         pitch: rng.below(65536) as u16,
@@ -1981,19 +2053,35 @@ mod tests {
                 }
                 3 => DaemonMessage::SetVocabulary {
                     id,
-                    language: "Italian".into(),
                     words: (0..rng.below(4)).map(|i| format!("w{i}")).collect(),
                     word_spotting: rng.chance(0.5),
                 },
                 4 => DaemonMessage::StopAll { id },
-                5 => DaemonMessage::Tablet {
-                    id,
-                    text: rng.chance(0.5).then(|| "a\nb".into()),
-                    image: None,
+                5 => match rng.below(4) {
+                    0 => DaemonMessage::Tablet {
+                        id,
+                        text: rng.chance(0.5).then(|| "a\nb".into()),
+                        image: None,
+                        options: vec!["x".into()],
+                    },
+                    1 => DaemonMessage::SetLanguage {
+                        id,
+                        language: ["Italian", "English", "Klingon", ""][rng.below(4) as usize]
+                            .into(),
+                    },
+                    2 => DaemonMessage::CheckAnimations {
+                        id,
+                        paths: vec!["animations/Stand/Gestures/Gone_1".into(), String::new()],
+                    },
+                    _ => DaemonMessage::Session {
+                        id,
+                        active: rng.chance(0.5),
+                    },
                 },
                 6 => DaemonMessage::Animate {
                     id,
-                    animation: String::new(),
+                    animation: ["", "animations/Stand/Gestures/Gone_1"][rng.below(2) as usize]
+                        .into(),
                     kind: AnimationKind::Tag,
                     meta: None,
                 },
@@ -2047,6 +2135,97 @@ mod tests {
             assert_eq!(replied.get(&id), Some(&1), "command {id}");
         }
         assert!(s.counters().unexpected > 0);
+        assert!(s.counters().missing_animations_run > 0);
+    }
+
+    #[test]
+    fn language_is_set_once_and_missing_animations_are_reported() {
+        let mut s = SimUser::new(&talkative(), 3, 10.0, 0.0);
+        s.set_missing_animations(["animations/Stand/Gestures/Gone_1".to_string()]);
+        let mut log = Vec::new();
+        cmd(
+            &mut s,
+            DaemonMessage::SetLanguage {
+                id: 1,
+                language: "English".into(),
+            },
+            ms_(0),
+            &mut log,
+        );
+        cmd(
+            &mut s,
+            DaemonMessage::SetLanguage {
+                id: 2,
+                language: "Klingon".into(),
+            },
+            ms_(1),
+            &mut log,
+        );
+        cmd(
+            &mut s,
+            DaemonMessage::CheckAnimations {
+                id: 3,
+                paths: vec![
+                    "animations/Stand/Gestures/Hey_1".into(),
+                    "animations/Stand/Gestures/Gone_1".into(),
+                ],
+            },
+            ms_(2),
+            &mut log,
+        );
+        cmd(
+            &mut s,
+            DaemonMessage::Animate {
+                id: 4,
+                animation: "animations/Stand/Gestures/Gone_1".into(),
+                kind: AnimationKind::Path,
+                meta: None,
+            },
+            ms_(3),
+            &mut log,
+        );
+        cmd(
+            &mut s,
+            say(5, "Are you ready?", 100, meta("ready", None, None)),
+            ms_(4),
+            &mut log,
+        );
+        run(&mut s, ms_(5), ms_(5000), &mut log);
+        let reply = |i: u64| {
+            log.iter()
+                .find_map(|(_, m)| match m {
+                    ShimMessage::Reply {
+                        id,
+                        ok,
+                        code,
+                        missing,
+                        ..
+                    } if *id == i => Some((*ok, code.clone(), missing.clone())),
+                    _ => None,
+                })
+                .unwrap_or_else(|| panic!("no reply to {i}"))
+        };
+        assert!(reply(1).0);
+        assert!(!reply(2).0);
+        assert_eq!(reply(2).1.as_deref(), Some("failed"));
+        assert_eq!(
+            reply(3),
+            (
+                true,
+                None,
+                vec!["animations/Stand/Gestures/Gone_1".to_string()]
+            )
+        );
+        assert!(!reply(4).0);
+        assert_eq!(s.counters().missing_animations_run, 1);
+        // The ready question is answered in the language set (English), not
+        // the Italian a say without set_language falls back to.
+        let w = words(&log);
+        assert!(
+            !w.is_empty() && w.iter().all(|x| x.1[0].0 == "yes"),
+            "{w:?}"
+        );
+        assert_eq!(s.counters().unexpected, 1, "only the Klingon language");
     }
 
     #[test]

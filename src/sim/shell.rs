@@ -66,6 +66,9 @@ pub struct SimOptions {
     pub handle_signals: bool,
     /// Set to stop the sim from another thread (the demo).
     pub stop: Option<Arc<AtomicBool>>,
+    /// Animation paths the simulated robot lacks (`check_animations`
+    /// reports them; running one fails as on NAOqi).
+    pub missing_animations: Vec<String>,
 }
 
 impl Default for SimOptions {
@@ -82,6 +85,7 @@ impl Default for SimOptions {
             recipes: Vec::new(),
             handle_signals: false,
             stop: None,
+            missing_animations: Vec::new(),
         }
     }
 }
@@ -376,6 +380,7 @@ async fn main_loop(opts: &SimOptions, p: Prepared) -> Result<SimSummary, String>
     for r in &p.recipes {
         core.add_recipe(r.clone());
     }
+    core.set_missing_animations(opts.missing_animations.iter().cloned());
     let (stop_tx, mut stop_rx) = mpsc::channel::<&'static str>(4);
     #[cfg(unix)]
     if opts.handle_signals {

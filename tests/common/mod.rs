@@ -83,6 +83,17 @@ impl Rig {
     }
     /// Starts the simulator against this daemon.
     pub fn sim(&self, user_model: &str, speed: f64, seed: u64, sessions: Option<u32>) -> Child {
+        self.sim_with(user_model, speed, seed, sessions, &[])
+    }
+    /// `sim` with more flags.
+    pub fn sim_with(
+        &self,
+        user_model: &str,
+        speed: f64,
+        seed: u64,
+        sessions: Option<u32>,
+        extra: &[&str],
+    ) -> Child {
         let mut c = Command::new(bin());
         c.args([
             "sim",
@@ -104,6 +115,7 @@ impl Rig {
         if let Some(n) = sessions {
             c.args(["--sessions", &n.to_string()]);
         }
+        c.args(extra);
         c.stdout(std::fs::File::create(self.tmp.path("sim.out")).unwrap())
             .stderr(std::fs::File::create(self.tmp.path("sim.log")).unwrap())
             .spawn()

@@ -19,14 +19,19 @@ NAOqi-like services:
   a time; stopAll() cuts the one being said and drops the queued ones;
   getLanguage, setLanguage.
 - ALAnimationPlayer: run(path), runTag(tag): 1 to 2 s (scaled, from the
-  name's hash).
+  name's hash); run() of a path that is not installed raises, as NAOqi does.
+- ALBehaviorManager: isBehaviorInstalled(name), getInstalledBehaviors():
+  the installed behaviours are pepper_behaviors.txt (public evidence of
+  Pepper's animation library, see its header) less every --uninstall PATH.
 - ALSpeechRecognition: setLanguage (Italian, English, French, ...),
   setVocabulary(words, wordSpotting) which RAISES while the engine runs
   (subscribed and not paused), as NAOqi refuses it; pause(bool),
   subscribe(name), unsubscribe(name) (raises for an unknown name).
 - ALPeoplePerception, ALGazeAnalysis, ALFaceCharacteristics: subscribe and
   unsubscribe per name.
-- ALSystem: systemVersion(). ALTabletService only with --tablet.
+- ALSystem: systemVersion(). ALTabletService only with --tablet:
+  showWebview([url]) (the URL shown is kept), hideWebview, loadUrl,
+  showImage, executeJS.
 
 Every remote call is recorded (time, service, method, args) and written at
 once to --calls as JSON Lines, so a killed fake leaves its log. The first
@@ -58,6 +63,14 @@ import person as person_mod  # noqa: E402
 SAY_MS_PER_CHAR = 65.0
 LANGUAGES = ["Italian", "English", "French", "German", "Spanish", "Japanese"]
 TAG = re.compile(r"\\([a-z]+)=([0-9]+)\\")
+
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+
+
+def read_behaviors(path):
+    with open(path, encoding="utf-8") as fh:
+        return [l.strip() for l in fh if l.strip() and not l.startswith("#")]
 
 
 def spoken_text(text):
@@ -237,16 +250,17 @@ class ALTextToSpeech:
 
 @qi.multiThreaded()
 class ALAnimationPlayer:
-    def __init__(self, log, scale):
+    def __init__(self, log, scale, installed):
         self._log = log
         self._scale = scale
+        self._installed = installed
 
     def _play(self, method, name):
         if not isinstance(name, str) or not name:
             raise RuntimeError("ALAnimationPlayer::%s: bad animation name" % method)
-        if method == "run" and not name.startswith("animations/"):
-            raise RuntimeError("ALAnimationPlayer::run: no animation at %s" % name)
         rec = self._log.record("ALAnimationPlayer", method, [name])
+        if method == "run" and name not in self._installed:
+            raise RuntimeError("ALAnimationPlayer::run: no animation at %s" % name)
         d = (1.0 + (zlib.crc32(name.encode()) % 1000) / 1000.0) / self._scale
         time.sleep(d)
         self._log.note("animation_done", call_t=rec["t"], seconds=d)
@@ -318,6 +332,20 @@ class ALSpeechRecognition:
         self._hooks.vocabulary(list(words), bool(word_spotting), self.language)
 
 
+class ALBehaviorManager:
+    def __init__(self, log, installed):
+        self._log = log
+        self._installed = installed
+
+    def isBehaviorInstalled(self, name):
+        self._log.record("ALBehaviorManager", "isBehaviorInstalled", [name])
+        return name in self._installed
+
+    def getInstalledBehaviors(self):
+        self._log.record("ALBehaviorManager", "getInstalledBehaviors", [])
+        return sorted(self._installed)
+
+
 class Extractor:
     def __init__(self, name, log):
         self._name = name
@@ -350,9 +378,17 @@ class ALSystem:
 class ALTabletService:
     def __init__(self, log):
         self._log = log
+        self.url = None
 
     def showWebview(self, *args):
         self._log.record("ALTabletService", "showWebview", args)
+        if args:
+            self.url = args[0]
+        return True
+
+    def loadUrl(self, url):
+        self._log.record("ALTabletService", "loadUrl", [url])
+        self.url = url
         return True
 
     def hideWebview(self):
@@ -400,11 +436,16 @@ def main():
                    help="shortest real time (s) between the end of a question and the answer")
     p.add_argument("--tablet", action="store_true", help="also register an ALTabletService")
     p.add_argument("--no-person", action="store_true", help="nobody in front of the robot")
+    p.add_argument("--behaviors", default=os.path.join(HERE, "pepper_behaviors.txt"),
+                   help="the installed behaviours, one per line")
+    p.add_argument("--uninstall", action="append", default=[], metavar="PATH",
+                   help="a behaviour this robot lacks (repeatable)")
     opts = p.parse_args()
     if not (0.01 <= opts.time_scale <= 1000):
         p.error("--time-scale must be between 0.01 and 1000")
 
     log = CallLog(opts.calls)
+    installed = set(read_behaviors(opts.behaviors)) - set(opts.uninstall)
     world = World()
     hooks = Hooks()
     asr = ALSpeechRecognition(log, hooks)
@@ -413,7 +454,8 @@ def main():
     services = [
         ("ALMemory", ALMemory(world, log)),
         ("ALTextToSpeech", ALTextToSpeech(log, opts.time_scale, hooks)),
-        ("ALAnimationPlayer", ALAnimationPlayer(log, opts.time_scale)),
+        ("ALAnimationPlayer", ALAnimationPlayer(log, opts.time_scale, installed)),
+        ("ALBehaviorManager", ALBehaviorManager(log, installed)),
         ("ALSpeechRecognition", asr),
         ("ALPeoplePerception", Extractor("ALPeoplePerception", log)),
         ("ALGazeAnalysis", Extractor("ALGazeAnalysis", log)),

@@ -86,7 +86,7 @@ def main():
         check("py2.7: NAOqi names and arguments passed as native str",
               all(all(t == "str" for t in flat(c["types"])) for c in calls if c["service"] != "Session"
                   and c["method"] in ("subscribe", "unsubscribe", "subscriber", "say", "run", "runTag",
-                                      "setLanguage", "setVocabulary")),
+                                      "setLanguage", "setVocabulary", "isBehaviorInstalled")),
               [c for c in calls if any(t == "unicode" for t in flat(c["types"]))][:3])
     finally:
         if shim.poll() is None:
@@ -124,35 +124,43 @@ def run(daemon, shim, log_path):
             "PeoplePerception/Person/12345/SmileProperties"]
     check("py2.7: perception events", all(k in keys for k in want), sorted(keys))
 
-    daemon.send({"type": "set_vocabulary", "id": 1, "language": "Italian", "words": ["sì", "no"],
-                 "word_spotting": False})
+    daemon.send({"type": "set_language", "id": 10, "language": "Italian"})
+    r = daemon.wait_for(reply_for(10), 5)
+    check("py2.7: set_language ok", r is not None and r["ok"], repr(r))
+    daemon.send({"type": "set_vocabulary", "id": 1, "words": ["sì", "no"], "word_spotting": False})
     r = daemon.wait_for(reply_for(1), 5)
     check("py2.7: set_vocabulary ok", r is not None and r["ok"], repr(r))
     w = daemon.wait_for(lambda m: m.get("key") == "WordRecognized", 5)
     check("py2.7: WordRecognized with UTF-8 text as str", w is not None and w["value"] == ["sì", 0.8], repr(w))
     text = "Il caffè è pronto! Più zucchero?"
-    daemon.send({"type": "say", "id": 2, "text": text, "language": "Italian", "volume": 90, "speed": 120,
+    daemon.send({"type": "say", "id": 2, "text": text, "volume": 90, "speed": 120,
                  "pitch": 125, "meta": {"stage": "question", "question": 0, "action": None, "recipe": "tiramisu"}})
     r = daemon.wait_for(reply_for(2), 5)
     check("py2.7: say ok", r is not None and r["ok"] and r["elapsed_ms"] > 50, repr(r))
     says = [c for c in stub_calls(log_path) if c["method"] == "say"]
     check("py2.7: say text tagged, as native str", bool(says) and says[-1]["args"][0] == "\\vol=90\\ \\rspd=120\\ \\vct=125\\ " + text
-          and says[-1]["types"] == ["str", "str"], says[-1:])
+          and says[-1]["types"] == ["str"], says[-1:])
     daemon.send({"type": "animate", "id": 3, "animation": "animations/Stand/Gestures/Hey_1", "kind": "path"})
     daemon.send({"type": "animate", "id": 4, "animation": "hello", "kind": "tag"})
     r3, r4 = daemon.wait_for(reply_for(3), 5), daemon.wait_for(reply_for(4), 5)
     check("py2.7: animations", r3 is not None and r3["ok"] and r4 is not None and r4["ok"], "%r %r" % (r3, r4))
-    daemon.send({"type": "set_vocabulary", "id": 5, "language": "Klingon", "words": ["qapla"], "word_spotting": True})
+    daemon.send({"type": "set_language", "id": 5, "language": "Klingon"})
     r = daemon.wait_for(reply_for(5), 5)
     check("py2.7: NAOqi's error in the reply", r is not None and not r["ok"] and "Klingon" in (r["error"] or ""), repr(r))
     daemon.send({"type": "tablet", "id": 6, "text": "x"})
     r = daemon.wait_for(reply_for(6), 5)
-    check("py2.7: tablet unsupported", r is not None and r["error"] == "unsupported", repr(r))
+    check("py2.7: tablet unsupported", r is not None and r["error"] == "unsupported"
+          and r.get("code") == "unsupported", repr(r))
+    daemon.send({"type": "check_animations", "id": 11,
+                 "paths": ["animations/Stand/Gestures/Hey_1", "animations/Stand/Gestures/Ciao_99"]})
+    r = daemon.wait_for(reply_for(11), 5)
+    check("py2.7: check_animations", r is not None and r["ok"]
+          and r.get("missing") == ["animations/Stand/Gestures/Ciao_99"], repr(r))
     daemon.send({"type": "say", "id": 7})
     daemon.send_raw([b"\xc1garbage"])
     r = daemon.wait_for(reply_for(7), 5)
     check("py2.7: bad command answered", r is not None and not r["ok"] and "without `text`" in r["error"], repr(r))
-    daemon.send({"type": "say", "id": 8, "text": "una frase lunga " * 30, "language": "Italian", "volume": 80,
+    daemon.send({"type": "say", "id": 8, "text": "una frase lunga " * 30, "volume": 80,
                  "speed": 100, "pitch": 100})
     time.sleep(0.2)
     daemon.send({"type": "stop_all", "id": 9})

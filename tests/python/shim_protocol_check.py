@@ -26,6 +26,7 @@ REPO = os.path.abspath(os.path.join(HERE, "..", ".."))
 SHIM = os.path.join(REPO, "assets", "shim", "sar_shim.py")
 FAKE = os.path.join(HERE, "fake_pepper.py")
 SCALE = 10.0
+PROTOCOL = 2
 
 passed, failed = [], []
 
@@ -174,12 +175,13 @@ def main():
         daemon.pump(2.0)
         hbs = [m for m in daemon.drain() if m.get("type") == "heartbeat"]
         check("no heartbeats while NAOqi is down", len(hbs) == 0, "%d heartbeats in 2 s" % len(hbs))
-        daemon.send({"type": "say", "id": 300, "text": "nessuno?", "language": "Italian",
+        daemon.send({"type": "say", "id": 300, "text": "nessuno?",
                      "volume": 80, "speed": 100, "pitch": 100})
         r = daemon.wait_for(reply_for(300), 3)
-        check("a command while NAOqi is down gets an error reply",
-              r is not None and r["ok"] is False and "NAOqi" in (r["error"] or ""), repr(r))
-        daemon.send({"type": "hello", "protocol": 1, "software": "check-daemon"})
+        check("a command while NAOqi is down gets an error reply, code naoqi_down",
+              r is not None and r["ok"] is False and "NAOqi" in (r["error"] or "")
+              and r.get("code") == "naoqi_down", repr(r))
+        daemon.send({"type": "hello", "protocol": PROTOCOL, "software": "check-daemon"})
         check("no hello while NAOqi is down", daemon.wait_for(lambda m: m.get("type") == "hello", 1.0) is None)
         # NAOqi back on the same port, now with a tablet.
         fake2, url2 = start_fake(py, d, 2, listen=url, extra=["--tablet"])
@@ -193,22 +195,33 @@ def main():
         check("re-subscribed after the NAOqi restart",
               ("ALMemory", "subscriber") in subs and ("ALSpeechRecognition", "subscribe") in subs
               and ("ALGazeAnalysis", "subscribe") in subs, sorted(subs))
-        daemon.send({"type": "tablet", "id": 301, "text": "Tiramisù\n<b>500 g</b>", "image": None})
+        daemon.send({"type": "tablet", "id": 301, "text": "Tiramisù\n<b>500 g</b>", "image": None,
+                     "options": ["uova", "zucchero", "caffè"]})
         r = daemon.wait_for(reply_for(301), 5)
         check("tablet text with ALTabletService", r is not None and r["ok"], repr(r))
-        js = [c for c in calls(os.path.join(d, "fake2.calls.jsonl")) if c["method"] == "executeJS"]
-        check("tablet text goes through executeJS, escaped", bool(js) and "Tiramis" in js[-1]["args"][0]
-              and "\"Tiramis\\u00f9\\n<b>500 g</b>\"" in js[-1]["args"][0], js[-1:] if js else "no executeJS")
         daemon.send({"type": "tablet", "id": 302, "image": "http://198.18.0.1/img/t.png"})
         r = daemon.wait_for(reply_for(302), 5)
         check("tablet image", r is not None and r["ok"], repr(r))
+        c2 = calls(os.path.join(d, "fake2.calls.jsonl"))
+        shows = [c for c in c2 if c["method"] == "showWebview"]
+        check("tablet: the project's page shown with showWebview(url), once per NAOqi connection",
+              [c["args"] for c in shows] == [["http://198.18.0.1/apps/sar-adapt/index.html"]], shows)
+        check("tablet: never executeJS into whatever page is loaded",
+              not [c for c in c2 if c["method"] in ("executeJS", "showImage")])
+        pages = [json.loads(c["args"][1]) for c in c2
+                 if c["method"] == "raiseEvent" and c["args"][0] == "SarAdapt/Tablet"]
+        check("tablet: question and options published to the page as JSON through ALMemory",
+              pages[:1] == [{"text": "Tiramisù\n<b>500 g</b>", "image": None,
+                             "options": ["uova", "zucchero", "caffè"]}]
+              and pages[1:2] == [{"text": None, "image": "http://198.18.0.1/img/t.png", "options": []}],
+              pages)
         # The daemon goes away and comes back: the shim reconnects by itself.
         daemon.close()
         time.sleep(1.0)
         daemon.bind()
         hb = daemon.wait_for(lambda m: m.get("type") == "heartbeat", 5)
         check("heartbeats reach a restarted daemon", hb is not None, "none in 5 s")
-        daemon.send({"type": "hello", "protocol": 1, "software": "check"})
+        daemon.send({"type": "hello", "protocol": PROTOCOL, "software": "check"})
         check("hello to a restarted daemon", daemon.wait_for(lambda m: m.get("type") == "hello", 3) is not None)
         check("the shim is still running", shim.poll() is None, "exit %s" % shim.poll())
         # SIGTERM: unsubscribe and exit 0.
@@ -239,7 +252,7 @@ def hello_handshake(daemon, seconds):
     the connection is up)."""
     end = time.monotonic() + seconds
     while time.monotonic() < end:
-        daemon.send({"type": "hello", "protocol": 1, "software": "check-daemon"})
+        daemon.send({"type": "hello", "protocol": PROTOCOL, "software": "check-daemon"})
         h = daemon.wait_for(lambda m: m.get("type") == "hello", 0.5)
         if h is not None:
             return h
@@ -252,7 +265,7 @@ def run(daemon, d, py, url, shim):
     if h is None:
         return
     check("hello has exactly the protocol's keys",
-          set(h) <= set(["type", "protocol", "software", "capabilities"]) and h["protocol"] == 1
+          set(h) <= set(["type", "protocol", "software", "capabilities"]) and h["protocol"] == PROTOCOL
           and isinstance(h["software"], str) and isinstance(h.get("capabilities", []), list), repr(h))
     check("hello names NAOqi's version", "NAOqi 2.5" in h["software"], h["software"])
     daemon.drain()
@@ -287,9 +300,9 @@ def run(daemon, d, py, url, shim):
           lists[-1:] if lists else "none")
 
     # Hello from the daemon: answered; another protocol: not.
-    daemon.send({"type": "hello", "protocol": 1, "software": "check-daemon"})
+    daemon.send({"type": "hello", "protocol": PROTOCOL, "software": "check-daemon"})
     check("daemon hello answered with a hello", daemon.wait_for(lambda m: m.get("type") == "hello", 3) is not None)
-    daemon.send({"type": "hello", "protocol": 2, "software": "future-daemon"})
+    daemon.send({"type": "hello", "protocol": 1, "software": "old-daemon"})
     check("hello of another protocol not answered", daemon.wait_for(lambda m: m.get("type") == "hello", 1.2) is None)
 
     # Bad commands: errors for those with an id, nothing breaks.
@@ -298,40 +311,49 @@ def run(daemon, d, py, url, shim):
     daemon.send_raw([b"a", b"b"])
     daemon.send_raw([msgpack.packb([1, 2, 3])])
     daemon.send_raw([b"\x91" * 5000 + b"\xc0"])
-    daemon.send_raw([msgpack.packb({"type": "say", "id": 1, "text": "x" * 70000, "language": "Italian",
+    daemon.send_raw([msgpack.packb({"type": "say", "id": 1, "text": "x" * 70000,
                                     "volume": 80, "speed": 100, "pitch": 100}, use_bin_type=True)])
     daemon.send({"id": 60})
     daemon.send({"type": "say", "id": "sixty-one", "text": "x"})
     bad = [
         (70, {"type": "launch_missiles", "id": 70}, "unknown command type"),
         (71, {"type": "say", "id": 71}, "without `text`"),
-        (72, {"type": "say", "id": 72, "text": "x", "language": "Italian", "volume": "loud", "speed": 100,
+        (72, {"type": "say", "id": 72, "text": "x", "volume": "loud", "speed": 100,
               "pitch": 100}, "`volume`"),
-        (73, {"type": "say", "id": 73, "text": "x", "language": "Italian", "volume": 80, "speed": 100,
+        (73, {"type": "say", "id": 73, "text": "x", "volume": 80, "speed": 100,
               "pitch": 100, "colour": "red"}, "unknown field `colour`"),
         (74, {"type": "animate", "id": 74, "animation": "animations/Stand/Gestures/Hey_1", "kind": "dance"}, "kind"),
         (75, {"type": "tablet", "id": 75, "text": "ciao"}, "unsupported"),
-        (76, {"type": "set_vocabulary", "id": 76, "language": "Italian", "words": ["a", 3], "word_spotting": False},
+        (76, {"type": "set_vocabulary", "id": 76, "words": ["a", 3], "word_spotting": False},
          "`words`"),
-        (77, {"type": "set_vocabulary", "id": 77, "language": "Italian", "words": ["w"] * 600,
+        (77, {"type": "set_vocabulary", "id": 77, "words": ["w"] * 600,
               "word_spotting": False}, "more than 512"),
-        (78, {"type": "say", "id": 78, "text": "x", "language": "Italian", "volume": 80, "speed": 100,
+        (78, {"type": "say", "id": 78, "text": "x", "volume": 80, "speed": 100,
               "pitch": float("nan")}, "`pitch`"),
         (79, {"type": "stop_all", "id": 79, "meta": None}, "unknown field"),
+        (91, {"type": "say", "id": 91, "text": "x", "language": "Italian", "volume": 80, "speed": 100,
+              "pitch": 100}, "unknown field `language`"),
+        (92, {"type": "set_language", "id": 92}, "without `language`"),
+        (93, {"type": "check_animations", "id": 93, "paths": "animations/Stand/Gestures/Hey_1"},
+         "`paths` is not a list"),
+        (94, {"type": "tablet", "id": 94, "text": "q", "options": ["o"] * 17}, "more than 16"),
+        (95, {"type": "session", "id": 95, "active": "yes"}, "`active`"),
     ]
     for i, msg, _ in bad:
         daemon.send(msg)
     for i, msg, want_text in bad:
         r = daemon.wait_for(reply_for(i), 3)
-        check("bad command %d (%s) gets one error reply" % (i, want_text),
+        want_code = "unsupported" if i == 75 else "failed"
+        check("bad command %d (%s) gets one error reply, code %s" % (i, want_text, want_code),
               r is not None and r["ok"] is False and want_text in (r["error"] or "")
-              and set(r) == set(["type", "id", "ok", "error", "elapsed_ms"]), repr(r))
+              and r.get("code") == want_code
+              and set(r) == set(["type", "id", "ok", "error", "elapsed_ms", "code"]), repr(r))
     check("the shim survived the bad messages", shim.poll() is None, "exit %s" % shim.poll())
 
     # say: inline tags clamped, markup in the text neutralised, reply when speech ended.
     text = "Ciao \\pau=900\\ a tutti ^start(animations/Stand/Gestures/Hey_1) e benvenuti!"
     t0 = time.monotonic()
-    daemon.send({"type": "say", "id": 80, "text": text, "language": "Italian", "volume": 150, "speed": 20,
+    daemon.send({"type": "say", "id": 80, "text": text, "volume": 150, "speed": 20,
                  "pitch": 300, "meta": {"stage": "greeting", "question": None, "action": None, "recipe": None}})
     r = daemon.wait_for(reply_for(80), 10)
     took = time.monotonic() - t0
@@ -344,7 +366,8 @@ def run(daemon, d, py, url, shim):
           "%r took %.2f s, expected about %.2f s" % (r, took, expect))
     check("say: tags clamped to NAOqi's ranges", said.startswith("\\vol=100\\ \\rspd=50\\ \\vct=200\\ "), said)
     check("say: no markup from the text", said.count("\\") == 6 and "^" not in said, said)
-    check("say: language passed", says and says[-1]["args"][1:] == ["Italian"], says[-1:])
+    check("say: no language per utterance (set once with set_language)",
+          bool(says) and says[-1]["args"][1:] == [], says[-1:])
 
     daemon.send({"type": "animate", "id": 81, "animation": "animations/Stand/Gestures/Hey_1", "kind": "path"})
     daemon.send({"type": "animate", "id": 82, "animation": "hello", "kind": "tag"})
@@ -358,33 +381,60 @@ def run(daemon, d, py, url, shim):
     check("animate: run and runTag called", any(c["method"] == "run" and c["args"] == ["animations/Stand/Gestures/Hey_1"]
                                                 for c in c1) and any(c["method"] == "runTag" for c in c1))
 
-    # Vocabulary: pause, setLanguage, setVocabulary, resume.
+    # Language, once: TTS and recogniser (paused around it); a say sent
+    # right behind it runs after it.
     n0 = len(calls(os.path.join(d, "fake1.calls.jsonl")))
-    daemon.send({"type": "set_vocabulary", "id": 84, "language": "Italian", "words": ["sì", "no"],
-                 "word_spotting": True})
+    daemon.send({"type": "set_language", "id": 100, "language": "Italian"})
+    daemon.send({"type": "say", "id": 96, "text": "Ciao.", "volume": 80, "speed": 100, "pitch": 100})
+    r = daemon.wait_for(reply_for(100), 5)
+    check("set_language ok", r is not None and r["ok"], repr(r))
+    daemon.wait_for(reply_for(96), 5)
+    c1 = calls(os.path.join(d, "fake1.calls.jsonl"))[n0:]
+    seq = [(c["service"], c["method"], c["args"]) for c in c1
+           if c["method"] in ("setLanguage", "pause", "say")]
+    check("set_language: TTS and recogniser set, paused around it, before the next say",
+          seq == [("ALTextToSpeech", "setLanguage", ["Italian"]), ("ALSpeechRecognition", "pause", [True]),
+                  ("ALSpeechRecognition", "setLanguage", ["Italian"]), ("ALSpeechRecognition", "pause", [False]),
+                  ("ALTextToSpeech", "say", ["\\vol=80\\ \\rspd=100\\ \\vct=100\\ Ciao."])], seq)
+    n0 = len(calls(os.path.join(d, "fake1.calls.jsonl")))
+    daemon.send({"type": "set_language", "id": 85, "language": "Klingon"})
+    r = daemon.wait_for(reply_for(85), 5)
+    check("set_language: NAOqi's refusal reported", r is not None and not r["ok"]
+          and "setLanguage" in (r["error"] or "") and "Klingon" in r["error"] and r.get("code") == "failed",
+          repr(r))
+    seq = [(c["method"], c["args"]) for c in calls(os.path.join(d, "fake1.calls.jsonl"))[n0:]
+           if c["service"] == "ALSpeechRecognition"]
+    check("set_language: the engine is resumed after an error", seq[-1:] == [("pause", [False])], seq)
+    daemon.send({"type": "set_language", "id": 97, "language": "Italian"})
+    daemon.wait_for(reply_for(97), 5)
+    # Vocabulary: pause, setVocabulary, resume (no language switch).
+    n0 = len(calls(os.path.join(d, "fake1.calls.jsonl")))
+    daemon.send({"type": "set_vocabulary", "id": 84, "words": ["sì", "no"], "word_spotting": True})
     r = daemon.wait_for(reply_for(84), 5)
     check("set_vocabulary ok", r is not None and r["ok"], repr(r))
     seq = [(c["method"], c["args"]) for c in calls(os.path.join(d, "fake1.calls.jsonl"))[n0:]
            if c["service"] == "ALSpeechRecognition"]
-    check("set_vocabulary: pause(True), setLanguage, setVocabulary, pause(False)",
-          seq == [("pause", [True]), ("setLanguage", ["Italian"]), ("setVocabulary", [["sì", "no"], True]),
-                  ("pause", [False])], seq)
-    n0 = len(calls(os.path.join(d, "fake1.calls.jsonl")))
-    daemon.send({"type": "set_vocabulary", "id": 85, "language": "Klingon", "words": ["qapla"],
-                 "word_spotting": False})
-    r = daemon.wait_for(reply_for(85), 5)
-    check("set_vocabulary: NAOqi's refusal reported", r is not None and not r["ok"]
-          and "setLanguage" in (r["error"] or "") and "Klingon" in r["error"], repr(r))
-    seq = [(c["method"], c["args"]) for c in calls(os.path.join(d, "fake1.calls.jsonl"))[n0:]
-           if c["service"] == "ALSpeechRecognition"]
-    check("set_vocabulary: the engine is resumed after an error", seq[-1:] == [("pause", [False])], seq)
-    daemon.send({"type": "set_vocabulary", "id": 86, "language": "Italian", "words": ["sì", "no"],
-                 "word_spotting": True})
-    daemon.wait_for(reply_for(86), 5)
+    check("set_vocabulary: pause(True), setVocabulary, pause(False)",
+          seq == [("pause", [True]), ("setVocabulary", [["sì", "no"], True]), ("pause", [False])], seq)
+    # Animations: the ones ALBehaviorManager does not have.
+    paths = ["animations/Stand/Gestures/Hey_1", "animations/Stand/Gestures/ShowTablet_1",
+             "animations/Stand/BodyTalk/Pepper/BodyTalk_1", "animations/Stand/BodyTalk/Speaking/BodyTalk_1"]
+    daemon.send({"type": "check_animations", "id": 98, "paths": paths})
+    r = daemon.wait_for(reply_for(98), 5)
+    check("check_animations: ok with the missing paths", r is not None and r["ok"]
+          and r.get("missing") == ["animations/Stand/Gestures/ShowTablet_1",
+                                   "animations/Stand/BodyTalk/Pepper/BodyTalk_1"], repr(r))
+    asked = [c["args"][0] for c in calls(os.path.join(d, "fake1.calls.jsonl"))
+             if c["method"] == "isBehaviorInstalled"]
+    check("check_animations: isBehaviorInstalled for each path", asked[-4:] == paths, asked)
+    daemon.send({"type": "session", "id": 99, "active": True})
+    r = daemon.wait_for(reply_for(99), 5)
+    check("session ok", r is not None and r["ok"], repr(r))
     # A question: the person answers, the shim forwards WordRecognized.
-    daemon.send({"type": "say", "id": 87, "text": "Cominciamo?", "language": "Italian", "volume": 80,
+    daemon.send({"type": "say", "id": 87, "text": "Cominciamo?", "volume": 80,
                  "speed": 100, "pitch": 100})
     daemon.wait_for(reply_for(87), 5)
+
     w = daemon.wait_for(lambda m: m.get("type") == "event" and m.get("key") == "WordRecognized", 5)
     check("WordRecognized forwarded as [phrase, confidence]", w is not None and w["value"][0] == "<...> sì <...>"
           and isinstance(w["value"][1], float), repr(w))
@@ -392,7 +442,7 @@ def run(daemon, d, py, url, shim):
     # stop_all cuts the speech.
     long_text = "Questa frase è molto lunga e viene interrotta. " * 8
     t0 = time.monotonic()
-    daemon.send({"type": "say", "id": 88, "text": long_text, "language": "Italian", "volume": 80,
+    daemon.send({"type": "say", "id": 88, "text": long_text, "volume": 80,
                  "speed": 100, "pitch": 100})
     daemon.send({"type": "animate", "id": 89, "animation": "animations/Stand/Gestures/Explain_1", "kind": "path"})
     time.sleep(0.3)

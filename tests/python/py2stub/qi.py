@@ -254,6 +254,10 @@ class _ALMemory(object):
 
 
 class _ALTextToSpeech(object):
+    def setLanguage(self, language):
+        if language not in ("Italian", "English"):
+            raise RuntimeError("ALTextToSpeech::setLanguage: language %s is not installed" % language)
+
     def say(self, text, language=None):
         if not isinstance(text, str):
             raise RuntimeError("ALTextToSpeech::say: text must be a string")
@@ -311,6 +315,11 @@ class _Extractor(object):
         pass
 
 
+class _ALBehaviorManager(object):
+    def isBehaviorInstalled(self, name):
+        return name.startswith("animations/Stand/Gestures/Hey_")
+
+
 class _ALSystem(object):
     def systemVersion(self):
         return "2.5.10.7 (py2 stub)"
@@ -330,6 +339,7 @@ def _services():
             "ALGazeAnalysis": _Extractor(),
             "ALFaceCharacteristics": _Extractor(),
             "ALSystem": _ALSystem(),
+            "ALBehaviorManager": _ALBehaviorManager(),
         })
     return _SERVICES
 
