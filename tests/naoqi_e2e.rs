@@ -899,7 +899,7 @@ fn the_shim_is_python_2_7_and_3_7_compatible() {
         "vermin found no Python 2 compatibility:\n{text}"
     );
     // A real Python 2.7, when there is one, must at least compile it.
-    match python27() {
+    match require_python27("compiling the shim with Python 2.7") {
         Some(p) => {
             let code =
                 "import sys; compile(open(sys.argv[1]).read(), sys.argv[1], 'exec'); print('ok')";
@@ -916,7 +916,7 @@ fn the_shim_is_python_2_7_and_3_7_compatible() {
             );
             eprintln!("naoqi_e2e: {} compiles the shim", p.display());
         }
-        None => eprintln!("naoqi_e2e: no Python 2.7 here: only vermin checked 2.7"),
+        None => eprintln!("naoqi_e2e: only vermin checked 2.7"),
     }
 }
 
@@ -996,13 +996,27 @@ fn py27_site(py2: &Path) -> Result<PathBuf, String> {
     Ok(site)
 }
 
+/// A Python 2.7, or a loud skip; with `SAR_REQUIRE_PY27=1` (CI, which
+/// installs one) its absence is a failure.
+fn require_python27(what: &str) -> Option<PathBuf> {
+    let found = python27();
+    if found.is_none() {
+        assert!(
+            std::env::var("SAR_REQUIRE_PY27").as_deref() != Ok("1"),
+            "SAR_REQUIRE_PY27=1 but no Python 2.7 was found (python2.7 on the PATH, pyenv's 2.7.x, or SAR_PYTHON27): {what} needs it; `pyenv install 2.7.18` makes one"
+        );
+        eprintln!(
+            "naoqi_e2e: SKIPPED: {what}: no Python 2.7 here (python2.7, pyenv 2.7.x or SAR_PYTHON27; `pyenv install 2.7.18`)"
+        );
+    }
+    found
+}
+
 #[test]
 fn the_shim_runs_under_python_2_7() {
     let py = python();
-    let Some(py2) = python27() else {
-        eprintln!(
-            "naoqi_e2e: no Python 2.7 here (set SAR_PYTHON27): the shim was not run under 2.7"
-        );
+    let Some(py2) = require_python27("the shim under Python 2.7 (NAOqi 2.5's, with non-ASCII NAOqi errors)")
+    else {
         return;
     };
     let site = py27_site(&py2).unwrap_or_else(|e| {

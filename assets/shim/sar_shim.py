@@ -217,12 +217,40 @@ class Invalid(Exception):
 
 
 def to_text(s):
-    """Unicode text from a str/bytes/unicode."""
+    """Unicode text from anything (str, bytes, unicode, an exception), never
+    raising: bytes that are not UTF-8 become U+FFFD. Under Python 2 a qi
+    exception's text is a byte string that may hold any bytes, and
+    unicode(exception) would raise UnicodeDecodeError for non-ASCII ones."""
     if isinstance(s, text_type):
         return s
     if isinstance(s, bytes):
         return s.decode("utf-8", "replace")
-    return text_type(s)
+    if isinstance(s, BaseException):
+        return _exception_text(s)
+    try:
+        return text_type(s)
+    except Exception:
+        try:
+            return repr(s).decode("ascii", "replace") if PY2 else repr(s)  # novm (Python 2 branch)
+        except Exception:
+            return u"?"
+
+
+def _exception_text(e):
+    if PY2:
+        # Its arguments, each decoded as UTF-8 (str(e) of a unicode
+        # argument with non-ASCII would raise UnicodeEncodeError).
+        args = getattr(e, "args", ())
+        if args:
+            return u" ".join(to_text(a) for a in args)
+        try:
+            return str(e).decode("utf-8", "replace")  # novm (Python 2 only)
+        except Exception:
+            return text_type(type(e).__name__)
+    try:
+        return str(e)
+    except Exception:
+        return type(e).__name__
 
 
 def to_native(s):
@@ -318,12 +346,16 @@ def one_line(s, n=MAX_ERROR_CHARS):
 
 
 def qi_error_text(e):
-    """NAOqi's error text, without the Python traceback libqi appends."""
-    s = to_text(e)
-    cut = s.find(u"\n\nAt:")
-    if cut > 0:
-        s = s[:cut]
-    return one_line(s) or u"error"
+    """NAOqi's error text, without the Python traceback libqi appends; one
+    line of unicode, whatever bytes the error held (never raises)."""
+    try:
+        s = to_text(e)
+        cut = s.find(u"\n\nAt:")
+        if cut > 0:
+            s = s[:cut]
+        return one_line(s) or u"error"
+    except Exception:
+        return u"error (its text could not be read)"
 
 
 def tagged_text(text, volume, speed, pitch):
@@ -683,9 +715,9 @@ class Shim(object):
         except Invalid as e:
             self.bad += 1
             cmd_id = getattr(e, "cmd_id", None)
-            self.ratelog(logging.WARNING, "bad", "bad message from the daemon: %s", e)
+            self.ratelog(logging.WARNING, "bad", "bad message from the daemon: %s", to_text(e))
             if cmd_id is not None:
-                self.reply(cmd_id, False, "bad command: %s" % e, monotonic(), CODE_FAILED)
+                self.reply(cmd_id, False, u"bad command: %s" % to_text(e), monotonic(), CODE_FAILED)
             return
         if kind == "heartbeat":
             return
@@ -705,7 +737,7 @@ class Shim(object):
             self.robot.execute(kind, f, monotonic())
         except Exception as e:  # never let a command take the shim down
             log.exception("command %s %s failed", kind, f.get("id"))
-            self.reply(f["id"], False, "shim error: %s" % e, monotonic())
+            self.reply(f["id"], False, u"shim error: %s" % qi_error_text(e), monotonic())
 
     def _drain_wake(self):
         try:
@@ -1174,6 +1206,8 @@ class Robot(object):
             else:
                 self._answer(key, False, "unknown command type `%s`" % kind)
         except Exception as e:
+            # qi_error_text never raises, so this command gets exactly this
+            # one reply (and is no longer pending).
             self._answer(key, False, qi_error_text(e))
             if not self._session_ok():
                 self.lost.set()
@@ -1270,18 +1304,20 @@ class Robot(object):
             ("setVocabulary", lambda: asr.setVocabulary([to_native(w) for w in f["words"]],
                                                         bool(f["word_spotting"]), _async=True)),
         ]
-        for name, call in steps:
-            try:
-                wait(call())
-            except Exception as e:
-                errors.append("%s: %s" % (name, qi_error_text(e)))
-        # Always resume the engine, even after an error.
         try:
-            wait(asr.pause(False, _async=True))
-        except Exception as e:
-            errors.append("pause(False): %s" % qi_error_text(e))
+            for name, call in steps:
+                try:
+                    wait(call())
+                except Exception as e:
+                    errors.append(u"%s: %s" % (name, qi_error_text(e)))
+        finally:
+            # Always resume the engine, whatever happened above.
+            try:
+                wait(asr.pause(False, _async=True))
+            except Exception as e:
+                errors.append(u"pause(False): %s" % qi_error_text(e))
         if errors:
-            self._answer(key, False, "; ".join(errors))
+            self._answer(key, False, u"; ".join(errors))
         else:
             self._answer(key, True, None)
 

@@ -82,12 +82,21 @@ def main():
         calls = stub_calls(log_path)
         uns = set(c["service"] for c in calls if c["method"] == "unsubscribe")
         check("py2.7: unsubscribed on SIGTERM", uns == set(["ALPeoplePerception", "ALGazeAnalysis",
-                                                            "ALFaceCharacteristics", "ALSpeechRecognition"]), sorted(uns))
+                                                            "ALFaceCharacteristics", "ALSpeechRecognition"]),
+              sorted(uns))
+        daemon.pump(0.5)
+        counts = {}
+        for m in replies_seen + [x[2] for x in daemon.inbox]:
+            if m.get("type") == "reply":
+                counts[m["id"]] = counts.get(m["id"], 0) + 1
+        check("py2.7: exactly one reply per command, SIGTERM included",
+              counts and all(n == 1 for n in counts.values()), counts)
         check("py2.7: NAOqi names and arguments passed as native str",
               all(all(t == "str" for t in flat(c["types"])) for c in calls if c["service"] != "Session"
                   and c["method"] in ("subscribe", "unsubscribe", "subscriber", "say", "run", "runTag",
                                       "setLanguage", "setVocabulary", "isBehaviorInstalled")),
               [c for c in calls if any(t == "unicode" for t in flat(c["types"]))][:3])
+        bad_subscribe(daemon, opts, env, d)
     finally:
         if shim.poll() is None:
             shim.kill()
@@ -97,6 +106,33 @@ def main():
     return 1 if failed else 0
 
 
+def bad_subscribe(daemon, opts, env, d):
+    """A subscription failing with a non-ASCII error must not keep the shim
+    from connecting (it would retry for ever)."""
+    env = dict(env, STUB_QI_BAD_SUBSCRIBE="1", STUB_QI_LOG=os.path.join(d, "stub_qi2.jsonl"))
+    log = os.path.join(d, "shim2.log")
+    shim = subprocess.Popen([opts.python2, SHIM, "--qi-url", "tcp://stub:9559",
+                             "--events", "ipc://%s/events.sock" % d, "--commands", "ipc://%s/commands.sock" % d],
+                            stdout=open(log, "w"), stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env)
+    try:
+        daemon.drain()
+        h = hello_handshake(daemon, 15)
+        text = open(log, "rb").read().decode("utf-8", "replace")
+        check("py2.7: connected although a subscription failed with a non-ASCII error",
+              h is not None and u"ALFaceCharacteristics.subscribe" in text and u"gi\u00e0" in text,
+              text[-600:])
+        shim.send_signal(signal.SIGTERM)
+        try:
+            rc = shim.wait(8)
+        except subprocess.TimeoutExpired:
+            rc = None
+        check("py2.7: that shim exits 0 on SIGTERM", rc == 0, "exit %s" % rc)
+    finally:
+        if shim.poll() is None:
+            shim.kill()
+            shim.wait()
+
+
 def flat(t):
     if isinstance(t, list):
         out = []
@@ -104,6 +140,9 @@ def flat(t):
             out.extend(flat(x))
         return out
     return [t] if t not in ("bool", "int", "float", "NoneType") else []
+
+
+replies_seen = []
 
 
 def run(daemon, shim, log_path):
@@ -167,6 +206,28 @@ def run(daemon, shim, log_path):
     r9, r8 = daemon.wait_for(reply_for(9), 5), daemon.wait_for(reply_for(8), 5)
     check("py2.7: stop_all cuts the utterance", r9 is not None and r9["ok"] and r8 is not None
           and r8["elapsed_ms"] < 1500, "%r %r" % (r9, r8))
+    # NAOqi's error texts with non-ASCII bytes (some not UTF-8).
+    n0 = len(stub_calls(log_path))
+    daemon.send({"type": "set_vocabulary", "id": 20, "words": ["guasto", "sì"], "word_spotting": False})
+    r = daemon.wait_for(reply_for(20), 5)
+    check("py2.7: a non-ASCII NAOqi error in the reply, as UTF-8 text",
+          r is not None and not r["ok"] and u"gi\u00e0 caricata" in (r["error"] or u"")
+          and u"\ufffd" in r["error"], repr(r))
+    seq = [c["method"] for c in stub_calls(log_path)[n0:] if c["service"] == "ALSpeechRecognition"]
+    check("py2.7: the recogniser resumed after a non-ASCII error (not left deaf)",
+          seq[-1:] == ["pause"] and [c["args"] for c in stub_calls(log_path)[n0:]
+                                     if c["method"] == "pause"][-1:] == [[False]], seq)
+    daemon.send({"type": "animate", "id": 21, "animation": "animations/Stand/Gestures/Guasto_1", "kind": "path"})
+    r = daemon.wait_for(reply_for(21), 5)
+    replies_seen.append(r or {})
+    check("py2.7: a command failing at once with a non-ASCII error gets its reply",
+          r is not None and not r["ok"] and u"caricata" in (r["error"] or u""), repr(r))
+    daemon.send({"type": "say", "id": 22, "text": "x", "volume": 80, "speed": 100, "pitch": 100,
+                 u"colore\u00e8": 1})
+    r = daemon.wait_for(reply_for(22), 5)
+    replies_seen.append(r or {})
+    check("py2.7: a bad command naming a non-ASCII field is answered", r is not None and not r["ok"]
+          and u"colore\u00e8" in (r["error"] or u""), repr(r))
     calls = stub_calls(log_path)
     auth = [c for c in calls if c["method"] == "setClientAuthenticatorFactory"]
     check("py2.7: authenticator from the environment", bool(auth) and auth[0]["args"] == ["nao", "secret"], auth)

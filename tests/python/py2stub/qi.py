@@ -13,12 +13,22 @@ shim passes native strings to NAOqi.
 A scripted person: a face every 0.2 s, person 12345 in PeopleList with
 gaze and smile keys, and, 0.3 s after each setVocabulary, WordRecognized
 [first word, 0.8].
+
+NAOqi's error texts are byte strings that may hold any bytes (UTF-8 or
+not): with STUB_QI_BAD_SUBSCRIBE=1 set, ALFaceCharacteristics.subscribe
+fails with such a text; so do setVocabulary of a vocabulary holding
+"guasto" and, at once (not through the future), ALAnimationPlayer.run of a
+path ending in "Guasto_1".
 """
 
 import json
 import os
 import threading
 import time
+
+# Non-ASCII bytes, some of them not UTF-8, as NAOqi 2.5's Python 2 binding
+# hands over an error text.
+BAD_TEXT = "NuanceContext::addContext: grammatica gi\xc3\xa0 caricata \xe8\xff"
 
 _LOG_LOCK = threading.Lock()
 
@@ -149,6 +159,8 @@ class _Proxy(object):
             if kwargs:
                 raise TypeError("unexpected keyword arguments %r" % kwargs)
             _log(name, attr, args)
+            if attr == "run" and args and str(args[0]).endswith("Guasto_1"):
+                raise RuntimeError("ALAnimationPlayer::run: " + BAD_TEXT)
             if not is_async:
                 return member(*args)
             fut = Future()
@@ -300,6 +312,8 @@ class _ALSpeechRecognition(object):
     def setVocabulary(self, words, spotting):
         if self.subscribers and not self.paused:
             raise RuntimeError("ALSpeechRecognition::setVocabulary: engine running")
+        if "guasto" in words:
+            raise RuntimeError("ALSpeechRecognition::setVocabulary: " + BAD_TEXT)
         _ROBOT.vocabulary = list(words)
         if words:
             t = threading.Timer(0.3, _ROBOT.fire, args=("WordRecognized", [words[0], 0.8]))
@@ -308,8 +322,12 @@ class _ALSpeechRecognition(object):
 
 
 class _Extractor(object):
+    def __init__(self, fails=False):
+        self.fails = fails
+
     def subscribe(self, name):
-        pass
+        if self.fails:
+            raise RuntimeError("ALFaceCharacteristics::subscribe: " + BAD_TEXT)
 
     def unsubscribe(self, name):
         pass
@@ -337,7 +355,7 @@ def _services():
             "ALSpeechRecognition": _ALSpeechRecognition(),
             "ALPeoplePerception": _Extractor(),
             "ALGazeAnalysis": _Extractor(),
-            "ALFaceCharacteristics": _Extractor(),
+            "ALFaceCharacteristics": _Extractor(fails=os.environ.get("STUB_QI_BAD_SUBSCRIBE") == "1"),
             "ALSystem": _ALSystem(),
             "ALBehaviorManager": _ALBehaviorManager(),
         })
