@@ -24,7 +24,9 @@
 //!   `HeadAngles` `[yaw, pitch, roll]` (angles in radians, |a| <= pi),
 //!   `IsLookingAtRobot` (bool or 0/1), `LookingAtRobotScore` (0..1),
 //!   `SmileProperties` `[degree, confidence]` (both 0..1), `IsFaceDetected`
-//!   (bool or 0/1; `false` forgets that person's face readings so far).
+//!   (bool or 0/1; `false` forgets that person's face readings so far),
+//!   `IsVisible` (the same meaning: NAOqi's own word that the person is no
+//!   longer seen, see [`visibility`]).
 //! - `GazeAnalysis/PersonStartsLookingAtRobot` / `PersonStopsLookingAtRobot`
 //!   (id) set the looking flag like `IsLookingAtRobot`;
 //!   `FaceCharacteristics/PersonSmiling` (id) is a smile seen now.
@@ -470,6 +472,7 @@ impl Perception {
                         |v| numbers::<2>(v, unit).map(|[d, c]| Update::Smile(d, c))
                     }
                     "IsFaceDetected" => |v| flag(v).map(Update::Face),
+                    "IsVisible" => visibility,
                     _ => return Ok(false),
                 };
                 let id = parse_id(id, max_len)?;
@@ -698,6 +701,14 @@ impl Perception {
             duration_s,
         }
     }
+}
+
+/// `IsVisible`: ALMemory keeps a person's last gaze and smile values after
+/// the person turned away or left (the shim forwards only values that
+/// changed, so they go stale after `presence_timeout_s`); NAOqi's own
+/// `IsVisible = false` ends them at once, like `IsFaceDetected = false`.
+fn visibility(v: &Value) -> Result<Update, DropReason> {
+    flag(v).map(Update::Face)
 }
 
 /// Whether a reading from `at` is at most `presence_timeout_s` old.
@@ -1123,6 +1134,25 @@ mod tests {
         used(&mut p, &key("1", "IsFaceDetected"), Value::from(0), t(1.1));
         assert!(!p.present(t(1.2)));
         assert_eq!(gaze_at(&p, t(1.2)), GazeSample::Absent);
+    }
+
+    #[test]
+    fn a_person_no_longer_visible_is_not_looking() {
+        let mut p = est();
+        used(&mut p, &key("1", "IsLookingAtRobot"), Value::Boolean(true), t(1.0));
+        used(&mut p, &key("1", "GazeDirection"), pair(0.0, 0.0), t(1.0));
+        assert_eq!(gaze_at(&p, t(1.1)), GazeSample::Class(Gaze::Robot));
+        used(&mut p, &key("1", "IsVisible"), Value::Boolean(false), t(1.2));
+        assert!(!p.present(t(1.3)));
+        assert_eq!(gaze_at(&p, t(1.3)), GazeSample::Absent);
+        // Visible again with fresh readings: back.
+        used(&mut p, &key("1", "IsVisible"), Value::Boolean(true), t(2.0));
+        used(&mut p, &key("1", "LookingAtRobotScore"), f(0.9), t(2.0));
+        assert_eq!(gaze_at(&p, t(2.1)), GazeSample::Class(Gaze::Robot));
+        assert!(matches!(
+            p.ingest(&key("1", "IsVisible"), &Value::from("yes"), t(2.2)),
+            Ingest::Dropped(_)
+        ));
     }
 
     #[test]

@@ -845,6 +845,7 @@ fn whole_game(personality: &str, seed: u64) -> Vec<(i64, i64, i64)> {
         unsub,
         BTreeSet::from([
             "ALFaceCharacteristics",
+            "ALFaceDetection",
             "ALGazeAnalysis",
             "ALPeoplePerception",
             "ALSpeechRecognition"
@@ -1160,6 +1161,7 @@ fn naoqi_restarts_mid_game_and_the_shim_reconnects() {
         ("ALPeoplePerception", "sar_shim"),
         ("ALGazeAnalysis", "sar_shim"),
         ("ALFaceCharacteristics", "sar_shim"),
+        ("ALFaceDetection", "sar_shim"),
     ] {
         assert!(
             subscribed.contains(&(want.0.to_string(), want.1.to_string())),

@@ -56,19 +56,24 @@ which is what the systemd units and `shim.env` use):
 
 What it does
 ------------
-- Perception: subscribes ALPeoplePerception, ALGazeAnalysis and
-  ALFaceCharacteristics (`subscribe(name)`) and ALSpeechRecognition under
-  NAME; listens with `ALMemory.subscriber(key).signal` to FaceDetected,
+- Perception: subscribes every extractor whose keys the daemon reads,
+  ALPeoplePerception, ALGazeAnalysis, ALFaceCharacteristics and
+  ALFaceDetection (FaceDetected is its event), and ALSpeechRecognition,
+  under NAME (`subscribe(name)`), and unsubscribes them all on exit;
+  listens with `ALMemory.subscriber(key).signal` to FaceDetected,
   WordRecognized, PeoplePerception/JustArrived and JustLeft,
   GazeAnalysis/PersonStartsLookingAtRobot and PersonStopsLookingAtRobot,
   FaceCharacteristics/PersonSmiling, SarAdapt/Personality, SarAdapt/Profile
   and SarAdapt/Start; reads PeoplePerception/PeopleList and, for each
-  person, GazeDirection, IsLookingAtRobot, LookingAtRobotScore,
-  SmileProperties, HeadAngles and IsFaceDetected with one getListData call
-  per poll. Each value goes to the daemon as
-  {"type": "event", "key": K, "value": V, "ts": unix_seconds}, converted
-  to plain lists, numbers and strings; missing (None), non-finite or
-  oversized values are skipped.
+  person, GazeDirection, IsLookingAtRobot, LookingAtRobotScore, HeadAngles,
+  SmileProperties, IsFaceDetected and IsVisible with one getListData call
+  per poll. ALMemory keeps a person's last values after the extractors
+  stopped updating them, so a polled value goes out only when its
+  extractor's group of values changed since the last poll (PERSON_GROUPS),
+  PeopleList when it changed or once a second. Each value goes to the
+  daemon as {"type": "event", "key": K, "value": V, "ts": unix_seconds},
+  converted to plain lists, numbers and strings; missing (None),
+  non-finite or oversized values are skipped.
 - Commands (protocol 2), all through `_async=True` futures, each answered
   with exactly one {"type": "reply", "id", "ok", "error", "elapsed_ms"}
   (plus "code" when it failed: naoqi_down, grammar, unsupported or failed)
@@ -164,15 +169,25 @@ EVENT_KEYS = [
     "SarAdapt/Start",
 ]
 PEOPLE_LIST = "PeoplePerception/PeopleList"
-PERSON_LEAVES = [
-    "GazeDirection",
-    "IsLookingAtRobot",
-    "LookingAtRobotScore",
-    "SmileProperties",
-    "HeadAngles",
-    "IsFaceDetected",
+# The per-person keys polled, grouped by the extractor that writes them. A
+# group goes to the daemon only when one of its values changed since the
+# last poll: ALMemory keeps a person's last values after the extractor
+# stopped updating them (the person turned away or left), and re-sending
+# those would report the person as still looking. Within a group an
+# unchanged value beside a changed one is live (a steady IsLookingAtRobot
+# while the gaze angles move) and goes too.
+PERSON_GROUPS = [
+    ("ALGazeAnalysis", ["GazeDirection", "IsLookingAtRobot", "LookingAtRobotScore", "HeadAngles"]),
+    ("ALFaceCharacteristics", ["SmileProperties"]),
+    ("ALPeoplePerception", ["IsFaceDetected", "IsVisible"]),
 ]
-EXTRACTORS = ["ALPeoplePerception", "ALGazeAnalysis", "ALFaceCharacteristics"]
+PERSON_LEAVES = [leaf for _, leaves in PERSON_GROUPS for leaf in leaves]
+# PeopleList is re-sent at least this often even when unchanged (it never
+# marks anyone present by itself, so a repeat is harmless).
+PEOPLE_LIST_EVERY_S = 1.0
+# Every extractor whose keys or events the daemon reads: FaceDetected is
+# ALFaceDetection's; each is subscribed under --name and unsubscribed on exit.
+EXTRACTORS = ["ALPeoplePerception", "ALGazeAnalysis", "ALFaceCharacteristics", "ALFaceDetection"]
 
 # Commands run one after another on the sequencer thread; those in ORDERING
 # also hold back the says and gestures sent after them.
@@ -805,6 +820,8 @@ class Robot(object):
         self.asr_subscribed = False
         self.people = []
         self.version = None
+        self.last_values = {}  # the last poll's values (per NAOqi connection)
+        self.people_list_sent = 0.0
         self.lost = threading.Event()
         self.pending = {}  # key -> (cmd id, t0, future or None, kind)
         self.pending_seq = 0
@@ -958,6 +975,7 @@ class Robot(object):
             self.people = []
             self.language = None
             self.page_shown = False
+            self.last_values = {}
         log.info("connected to NAOqi %s at %s: %d events, %d extractors, speech recognition %s, tablet %s",
                  version or "(unknown version)", self.opts.qi_url, len(subscribers), len(extractors),
                  "subscribed" if asr_subscribed else "not subscribed",
@@ -1110,23 +1128,41 @@ class Robot(object):
                               len(values) if isinstance(values, (list, tuple)) else -1, len(keys))
             return
         new_people = people
+        current = {}
         for key, value in zip(keys, values):
             if value is None:
                 continue
             try:
-                v = plain(value)
+                current[key] = plain(value)
             except Invalid as e:
-                self.shim.ratelog(logging.DEBUG, "invalid_value", "skipped %s: %s", key, e)
-                continue
-            if key == PEOPLE_LIST:
-                if not isinstance(v, list):
-                    continue
-                ids = [p for p in v if isinstance(p, integer_types) and not isinstance(p, bool) and p >= 0]
-                new_people = ids[:MAX_PEOPLE]
-            self.shim.send_event(key, v)
+                self.shim.ratelog(logging.DEBUG, "invalid_value", "skipped %s: %s", key, to_text(e))
+        now = monotonic()
+        v = current.get(PEOPLE_LIST)
+        if isinstance(v, list):
+            ids = [p for p in v if isinstance(p, integer_types) and not isinstance(p, bool) and p >= 0]
+            new_people = ids[:MAX_PEOPLE]
+            if v != self.last_values.get(PEOPLE_LIST) or now - self.people_list_sent >= PEOPLE_LIST_EVERY_S:
+                self.people_list_sent = now
+                self.shim.send_event(PEOPLE_LIST, v)
+        for key, value in self.fresh_values(people, current):
+            self.shim.send_event(key, value)
+        self.last_values = current
         with self.lock:
             if self.session is not None:
                 self.people = new_people
+
+    def fresh_values(self, people, current):
+        """The (key, value) pairs of `current` worth sending: per person and
+        extractor group, all of a group's values when one of them changed
+        since the last poll, none otherwise (see PERSON_GROUPS)."""
+        out = []
+        for pid in people:
+            base = "PeoplePerception/Person/%d/" % pid
+            for _, leaves in PERSON_GROUPS:
+                group = [(base + leaf) for leaf in leaves if (base + leaf) in current]
+                if any(current[k] != self.last_values.get(k) for k in group):
+                    out.extend((k, current[k]) for k in group)
+        return out
 
     # -- commands (called from the main thread) --
 

@@ -27,8 +27,11 @@ NAOqi-like services:
   setVocabulary(words, wordSpotting) which RAISES while the engine runs
   (subscribed and not paused), as NAOqi refuses it; pause(bool),
   subscribe(name), unsubscribe(name) (raises for an unknown name).
-- ALPeoplePerception, ALGazeAnalysis, ALFaceCharacteristics: subscribe and
-  unsubscribe per name.
+- ALPeoplePerception, ALGazeAnalysis, ALFaceCharacteristics, ALFaceDetection:
+  subscribe and unsubscribe per name (getSubscribersInfo). As on NAOqi, an
+  extractor updates its ALMemory keys and raises its events only while it
+  has a subscriber (the person checks World.running); keys it stopped
+  updating keep their last values.
 - ALSystem: systemVersion(). ALTabletService only with --tablet:
   showWebview([url]) (the URL shown is kept), hideWebview, loadUrl,
   showImage, executeJS.
@@ -126,6 +129,12 @@ class World:
         self.lock = threading.Lock()
         self.data = {}
         self.subs = {}
+        self.extractors = {}
+
+    def running(self, extractor):
+        """Whether an extractor has a subscriber (and so does its work)."""
+        e = self.extractors.get(extractor)
+        return e is not None and e.running()
 
     def subscriber(self, key):
         with self.lock:
@@ -347,23 +356,33 @@ class ALBehaviorManager:
 
 
 class Extractor:
-    def __init__(self, name, log):
+    def __init__(self, name, log, world):
         self._name = name
         self._log = log
+        self._lock = threading.Lock()
         self._subs = set()
+        world.extractors[name] = self
+
+    def running(self):
+        with self._lock:
+            return bool(self._subs)
 
     def subscribe(self, name, *rest):
         self._log.record(self._name, "subscribe", [name] + list(rest))
-        self._subs.add(name)
+        with self._lock:
+            self._subs.add(name)
 
     def unsubscribe(self, name):
         self._log.record(self._name, "unsubscribe", [name])
-        if name not in self._subs:
-            raise RuntimeError("%s::unsubscribe: no subscriber named %s" % (self._name, name))
-        self._subs.discard(name)
+        with self._lock:
+            if name not in self._subs:
+                raise RuntimeError("%s::unsubscribe: no subscriber named %s" % (self._name, name))
+            self._subs.discard(name)
 
     def getSubscribersInfo(self):
-        return sorted(self._subs)
+        self._log.record(self._name, "getSubscribersInfo", [])
+        with self._lock:
+            return [[n, 500, 0.0] for n in sorted(self._subs)]
 
 
 class ALSystem:
@@ -457,9 +476,10 @@ def main():
         ("ALAnimationPlayer", ALAnimationPlayer(log, opts.time_scale, installed)),
         ("ALBehaviorManager", ALBehaviorManager(log, installed)),
         ("ALSpeechRecognition", asr),
-        ("ALPeoplePerception", Extractor("ALPeoplePerception", log)),
-        ("ALGazeAnalysis", Extractor("ALGazeAnalysis", log)),
-        ("ALFaceCharacteristics", Extractor("ALFaceCharacteristics", log)),
+        ("ALPeoplePerception", Extractor("ALPeoplePerception", log, world)),
+        ("ALGazeAnalysis", Extractor("ALGazeAnalysis", log, world)),
+        ("ALFaceCharacteristics", Extractor("ALFaceCharacteristics", log, world)),
+        ("ALFaceDetection", Extractor("ALFaceDetection", log, world)),
         ("ALSystem", ALSystem(log)),
     ]
     if opts.tablet:

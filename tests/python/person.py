@@ -5,15 +5,23 @@ attempt a comes from random.Random("SEED/R/q/a"), so what the person does
 does not depend on when things happen. Needs Python 3.11+ (tomllib) to read
 the recipes; without them the person answers with a random vocabulary word.
 
-- About 0.3 s after the start a person (id 12345) arrives:
-  PeoplePerception/JustArrived, PeopleList [12345]. From then on, every
-  0.1 s (real time): FaceDetected (NAOqi's layout) every other frame, and
-  the per-person keys GazeDirection [yaw, pitch], HeadAngles
-  [yaw, pitch, roll], IsLookingAtRobot, LookingAtRobotScore,
-  SmileProperties [degree, confidence], IsFaceDetected (insertData), with
-  the events GazeAnalysis/PersonStartsLookingAtRobot /
-  PersonStopsLookingAtRobot on a change of looking and
-  FaceCharacteristics/PersonSmiling when the degree passes 0.7.
+- About 0.3 s after the start a person (id 12345) is in front of the
+  robot. Every 0.1 s (real time) each extractor that has a subscriber (as
+  on NAOqi, none works without one) writes what it sees:
+  ALPeoplePerception PeopleList [12345], IsFaceDetected and IsVisible (and
+  PeoplePerception/JustArrived once it sees the person); ALFaceDetection
+  FaceDetected (NAOqi's layout) every other frame; ALGazeAnalysis
+  GazeDirection [yaw, pitch], HeadAngles [yaw, pitch, roll],
+  IsLookingAtRobot, LookingAtRobotScore (insertData), with the events
+  GazeAnalysis/PersonStartsLookingAtRobot / PersonStopsLookingAtRobot on a
+  change of looking; ALFaceCharacteristics SmileProperties [degree,
+  confidence] and FaceCharacteristics/PersonSmiling when the degree passes
+  0.7. Keys nobody updates keep their last values, as ALMemory does.
+- The test can move the person with the ALMemory event FakePepper/Person:
+  "away" (turns away: the face is lost, IsFaceDetected false, FaceDetected
+  [] once; the gaze and smile keys stop updating and keep their last
+  values), "leave" (also IsVisible false; after 2 s JustLeft and an empty
+  PeopleList) and "back".
 - Between questions the person looks at the robot without smiling. When a
   question starts being said (its recipe prompt is in the text), the person
   shows the gaze class (robot, tablet, up, left, right) and smile class
@@ -124,6 +132,7 @@ class Person:
         self.language = "Italian"
         self.vocab_generation = 0
         self.answered_generation = 0
+        self.where = "here"  # here | away | left (FakePepper/Person)
         self.current = None  # the plan for the question being asked
         self.attempts = {}
         self.token = 0
@@ -141,6 +150,13 @@ class Person:
             self.thread.join(2.0)
 
     # ---- hooks from the services ----
+
+    def on_control(self, what):
+        """FakePepper/Person: away, leave or back."""
+        with self.lock:
+            if what in ("away", "leave", "back"):
+                self.where = {"away": "away", "leave": "left", "back": "here"}[what]
+                self.log.note("person_" + what)
 
     def on_vocabulary(self, words, spotting, language):
         with self.lock:
@@ -273,15 +289,17 @@ class Person:
     def _run(self):
         if self.stop_flag.wait(0.3):
             return
+        self.w.subscriber("FakePepper/Person").signal.connect(self.on_control)
         base = "PeoplePerception/Person/%d/" % PERSON_ID
-        self.w.insert("PeoplePerception/PeopleList", [PERSON_ID])
-        self.w.raise_event("PeoplePerception/JustArrived", PERSON_ID)
         self.log.note("person_arrived", id=PERSON_ID)
         n = 0
+        announced = False  # JustArrived raised since ALPeoplePerception runs
+        left_at = None
+        face_shown = False
         next_t = time.monotonic()
         while not self.stop_flag.is_set():
             with self.lock:
-                gaze, smile = self.gaze, self.smile
+                gaze, smile, where = self.gaze, self.smile, self.where
             r = self.noise
             cy, cp = GAZE_CENTER[gaze]
             yaw = max(-3.1, min(3.1, r.gauss(cy, 0.05)))
@@ -292,23 +310,49 @@ class Person:
             degree = max(0.0, min(1.0, r.gauss(SMILE_CENTER[smile], 0.04)))
             confidence = max(0.0, min(1.0, r.gauss(0.8, 0.05)))
             now = time.time()
-            self.w.insert(base + "GazeDirection", [yaw, pitch])
-            self.w.insert(base + "HeadAngles", [yaw * 0.5, pitch * 0.5, 0.0])
-            self.w.insert(base + "IsLookingAtRobot", looking)
-            self.w.insert(base + "LookingAtRobotScore", score)
-            self.w.insert(base + "SmileProperties", [degree, confidence])
-            self.w.insert(base + "IsFaceDetected", True)
-            self.w.insert("PeoplePerception/PeopleList", [PERSON_ID])
-            if looking != self.looking:
-                key = "GazeAnalysis/PersonStartsLookingAtRobot" if looking else "GazeAnalysis/PersonStopsLookingAtRobot"
-                if self.looking is not None or looking:
-                    self.w.raise_event(key, PERSON_ID)
-                self.looking = looking
-            if degree >= 0.7 and not self.smiling_event:
-                self.w.raise_event("FaceCharacteristics/PersonSmiling", PERSON_ID)
-            self.smiling_event = degree >= 0.7
-            if n % 2 == 0:
-                self.w.raise_event("FaceDetected", self._face(now, r))
+            face = where == "here"
+            if self.w.running("ALPeoplePerception"):
+                if where == "left":
+                    left_at = left_at or time.monotonic()
+                    self.w.insert(base + "IsVisible", False)
+                    self.w.insert(base + "IsFaceDetected", False)
+                    if announced and time.monotonic() - left_at >= 2.0:
+                        self.w.insert("PeoplePerception/PeopleList", [])
+                        self.w.raise_event("PeoplePerception/JustLeft", PERSON_ID)
+                        announced = False
+                else:
+                    left_at = None
+                    self.w.insert(base + "IsVisible", True)
+                    self.w.insert(base + "IsFaceDetected", face)
+                    self.w.insert("PeoplePerception/PeopleList", [PERSON_ID])
+                    if not announced:
+                        self.w.raise_event("PeoplePerception/JustArrived", PERSON_ID)
+                        announced = True
+            else:
+                announced = False
+            if face and self.w.running("ALGazeAnalysis"):
+                self.w.insert(base + "GazeDirection", [yaw, pitch])
+                self.w.insert(base + "HeadAngles", [yaw * 0.5, pitch * 0.5, 0.0])
+                self.w.insert(base + "IsLookingAtRobot", looking)
+                self.w.insert(base + "LookingAtRobotScore", score)
+                if looking != self.looking:
+                    key = ("GazeAnalysis/PersonStartsLookingAtRobot" if looking
+                           else "GazeAnalysis/PersonStopsLookingAtRobot")
+                    if self.looking is not None or looking:
+                        self.w.raise_event(key, PERSON_ID)
+                    self.looking = looking
+            if face and self.w.running("ALFaceCharacteristics"):
+                self.w.insert(base + "SmileProperties", [degree, confidence])
+                if degree >= 0.7 and not self.smiling_event:
+                    self.w.raise_event("FaceCharacteristics/PersonSmiling", PERSON_ID)
+                self.smiling_event = degree >= 0.7
+            if self.w.running("ALFaceDetection"):
+                if face and n % 2 == 0:
+                    self.w.raise_event("FaceDetected", self._face(now, r))
+                    face_shown = True
+                elif not face and face_shown:
+                    self.w.raise_event("FaceDetected", [])
+                    face_shown = False
             n += 1
             next_t += FRAME_S
             delay = next_t - time.monotonic()

@@ -82,7 +82,8 @@ def main():
         calls = stub_calls(log_path)
         uns = set(c["service"] for c in calls if c["method"] == "unsubscribe")
         check("py2.7: unsubscribed on SIGTERM", uns == set(["ALPeoplePerception", "ALGazeAnalysis",
-                                                            "ALFaceCharacteristics", "ALSpeechRecognition"]),
+                                                            "ALFaceCharacteristics", "ALFaceDetection",
+                                                            "ALSpeechRecognition"]),
               sorted(uns))
         daemon.pump(0.5)
         counts = {}

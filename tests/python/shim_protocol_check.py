@@ -194,7 +194,8 @@ def main():
         subs = set((c["service"], c["method"]) for c in c2)
         check("re-subscribed after the NAOqi restart",
               ("ALMemory", "subscriber") in subs and ("ALSpeechRecognition", "subscribe") in subs
-              and ("ALGazeAnalysis", "subscribe") in subs, sorted(subs))
+              and ("ALGazeAnalysis", "subscribe") in subs and ("ALFaceDetection", "subscribe") in subs,
+              sorted(subs))
         daemon.send({"type": "tablet", "id": 301, "text": "Tiramisù\n<b>500 g</b>", "image": None,
                      "options": ["uova", "zucchero", "caffè"]})
         r = daemon.wait_for(reply_for(301), 5)
@@ -234,7 +235,8 @@ def main():
         c2 = calls(os.path.join(d, "fake2.calls.jsonl"))
         uns = set(c["service"] for c in c2 if c["method"] == "unsubscribe" and c["args"] == ["sar_shim"])
         check("SIGTERM: every extractor and the speech recognition unsubscribed",
-              uns == set(["ALPeoplePerception", "ALGazeAnalysis", "ALFaceCharacteristics", "ALSpeechRecognition"]),
+              uns == set(["ALPeoplePerception", "ALGazeAnalysis", "ALFaceCharacteristics", "ALFaceDetection",
+                          "ALSpeechRecognition"]),
               sorted(uns))
     finally:
         for p in (shim, fake, fake2):
@@ -293,11 +295,16 @@ def run(daemon, d, py, url, shim):
     fd = [m["value"] for m in events if m["key"] == "FaceDetected"]
     check("FaceDetected in NAOqi's layout", bool(fd) and len(fd[0]) == 5 and len(fd[0][1]) == 2, fd[:1])
     pl = [m["value"] for m in events if m["key"] == "PeoplePerception/PeopleList"]
-    check("PeopleList polled at about 10 Hz", 12 <= len(pl) <= 30 and pl[0] == [12345], "%d in 2.2 s" % len(pl))
+    check("PeopleList re-sent about once a second when unchanged (not at every poll)",
+          2 <= len(pl) <= 5 and pl[0] == [12345], "%d in 2.2 s" % len(pl))
     lists = [c for c in calls(os.path.join(d, "fake1.calls.jsonl")) if c["method"] == "getListData"]
     check("one getListData per poll, with the person's keys",
-          bool(lists) and len(lists[-1]["args"][0]) == 7 and lists[-1]["args"][0][0] == "PeoplePerception/PeopleList",
+          bool(lists) and len(lists[-1]["args"][0]) == 8 and lists[-1]["args"][0][0] == "PeoplePerception/PeopleList",
           lists[-1:] if lists else "none")
+    c1 = calls(os.path.join(d, "fake1.calls.jsonl"))
+    check("FaceDetected comes from ALFaceDetection, subscribed under the shim's name",
+          any(c["service"] == "ALFaceDetection" and c["method"] == "subscribe" and c["args"][:1] == ["sar_shim"]
+              for c in c1))
 
     # Hello from the daemon: answered; another protocol: not.
     daemon.send({"type": "hello", "protocol": PROTOCOL, "software": "check-daemon"})
@@ -473,6 +480,23 @@ def run(daemon, d, py, url, shim):
     check("SarAdapt/Personality forwarded", e1 is not None and e1["value"] == "introvert", repr(e1))
     check("a NaN value is skipped, the next one sent", e2 is not None and e2["value"] == "mci", repr(e2))
     check("SarAdapt/Start forwarded", e3 is not None and e3["value"] == 1, repr(e3))
+
+    # A person who turns away: ALMemory keeps their last gaze and smile
+    # values, and the shim must not re-send those as fresh.
+    live = ("GazeDirection", "IsLookingAtRobot", "LookingAtRobotScore", "HeadAngles", "SmileProperties")
+    mem.raiseEvent("FakePepper/Person", "away")
+    e = daemon.wait_for(lambda m: m.get("key") == person + "IsFaceDetected" and m.get("value") is False, 3)
+    check("turned away: IsFaceDetected false forwarded", e is not None, repr(e))
+    daemon.drain()
+    daemon.pump(1.5)
+    kept = [m["key"] for m in daemon.drain() if m.get("type") == "event"
+            and m["key"].startswith(person) and m["key"].rsplit("/", 1)[1] in live]
+    check("turned away: the values ALMemory kept are not re-sent", not kept, "%d re-sent: %s" % (len(kept), kept[:5]))
+    check("turned away: the fake's ALMemory still holds the last values",
+          mem.getData(person + "GazeDirection") is not None)
+    mem.raiseEvent("FakePepper/Person", "back")
+    e = daemon.wait_for(lambda m: m.get("key") == person + "GazeDirection", 3)
+    check("back: fresh values forwarded again", e is not None, repr(e))
     s.close()
 
     # Exactly one reply per command id so far.

@@ -231,7 +231,7 @@ class _Robot(object):
                 self.data[base + "GazeDirection"] = [0.01 * (n % 5), -0.02]
                 self.data[base + "IsLookingAtRobot"] = True
                 self.data[base + "LookingAtRobotScore"] = 0.9
-                self.data[base + "SmileProperties"] = [0.5, 0.8]
+                self.data[base + "SmileProperties"] = [0.5 + 0.01 * (n % 3), 0.8]
                 self.data[base + "HeadAngles"] = [0.0, 0.0, 0.0]
             if n % 2 == 0:
                 self.fire("FaceDetected", [[int(time.time()), 0], [[[0, 0.1, -0.05, 0.2, 0.2], [3, 0.0, "", [], [], [], [], [], []]],
@@ -356,6 +356,7 @@ def _services():
             "ALPeoplePerception": _Extractor(),
             "ALGazeAnalysis": _Extractor(),
             "ALFaceCharacteristics": _Extractor(fails=os.environ.get("STUB_QI_BAD_SUBSCRIBE") == "1"),
+            "ALFaceDetection": _Extractor(),
             "ALSystem": _ALSystem(),
             "ALBehaviorManager": _ALBehaviorManager(),
         })
