@@ -373,6 +373,13 @@ def qi_error_text(e):
         return u"error (its text could not be read)"
 
 
+def is_grammar_error(text):
+    """NAOqi's recogniser's "A grammar named "modifiable_grammar" already
+    exists" (NuanceContext::addContext)."""
+    t = text.lower()
+    return u"modifiable_grammar" in t or (u"grammar" in t and u"already exists" in t)
+
+
 def tagged_text(text, volume, speed, pitch):
     """Inline TTS tags for one utterance; backslashes and carets in the text
     become spaces, so a phrase cannot add markup of its own."""
@@ -984,6 +991,17 @@ class Robot(object):
     def _on_disconnected(self, *args):
         self.lost.set()
 
+    def _drop_stale(self, service, proxy):
+        """A subscription under our name left by a shim that died without
+        unsubscribing (NAOqi keeps it; a stale recogniser subscription is
+        what makes setVocabulary fail with "modifiable_grammar already
+        exists"): unsubscribed before we subscribe."""
+        try:
+            wait(proxy.unsubscribe(to_native(self.opts.name), _async=True), 3000)
+        except Exception:
+            return  # the usual case: there was none
+        log.info("%s: removed a stale subscription %s left by an earlier run", service, self.opts.name)
+
     def _subscribe_all(self, services):
         mem = services["ALMemory"]
         name = to_native(self.opts.name)
@@ -995,6 +1013,7 @@ class Robot(object):
             if not hasattr(proxy, "subscribe"):
                 log.info("%s has no subscribe(): not subscribed", ext)
                 continue
+            self._drop_stale(ext, proxy)
             try:
                 wait(proxy.subscribe(name, _async=True))
                 extractors.append((ext, proxy))
@@ -1002,6 +1021,7 @@ class Robot(object):
                 log.warning("%s.subscribe(%s) failed: %s", ext, self.opts.name, qi_error_text(e))
         asr = services.get("ALSpeechRecognition")
         if asr is not None:
+            self._drop_stale("ALSpeechRecognition", asr)
             try:
                 wait(asr.subscribe(name, _async=True))
                 asr_subscribed = True
@@ -1335,17 +1355,25 @@ class Robot(object):
             self._answer(key, False, "ALSpeechRecognition not available", CODE_UNSUPPORTED)
             return
         errors = []
-        steps = [
-            ("pause(True)", lambda: asr.pause(True, _async=True)),
-            ("setVocabulary", lambda: asr.setVocabulary([to_native(w) for w in f["words"]],
-                                                        bool(f["word_spotting"]), _async=True)),
-        ]
+        code = None
+        words = [to_native(w) for w in f["words"]]
+        spotting = bool(f["word_spotting"])
         try:
-            for name, call in steps:
-                try:
-                    wait(call())
-                except Exception as e:
-                    errors.append(u"%s: %s" % (name, qi_error_text(e)))
+            try:
+                wait(asr.pause(True, _async=True))
+            except Exception as e:
+                errors.append(u"pause(True): %s" % qi_error_text(e))
+            try:
+                wait(asr.setVocabulary(words, spotting, _async=True))
+            except Exception as e:
+                text = qi_error_text(e)
+                if not is_grammar_error(text):
+                    errors.append(u"setVocabulary: %s" % text)
+                else:
+                    error = self._grammar_workaround(asr, words, spotting, text)
+                    if error:
+                        errors.append(error)
+                        code = CODE_GRAMMAR
         finally:
             # Always resume the engine, whatever happened above.
             try:
@@ -1353,9 +1381,42 @@ class Robot(object):
             except Exception as e:
                 errors.append(u"pause(False): %s" % qi_error_text(e))
         if errors:
-            self._answer(key, False, u"; ".join(errors))
+            self._answer(key, False, u"; ".join(errors), code)
         else:
             self._answer(key, True, None)
+
+    def _grammar_workaround(self, asr, words, spotting, first_error):
+        """NAOqi's recogniser refuses a vocabulary with "A grammar named
+        modifiable_grammar already exists" after repeated setVocabulary
+        calls; switching its language away and back clears its grammars.
+        Returns None when the vocabulary is in place after it, else the
+        error text (the reply's code is then `grammar`)."""
+        with self.lock:
+            language = self.language
+        try:
+            if not language:
+                language = to_text(wait(asr.getLanguage(_async=True)))
+            other = u"English" if language != u"English" else u"Italian"
+            try:
+                available = [to_text(x) for x in wait(asr.getAvailableLanguages(_async=True)) or []]
+                choices = [x for x in available if x != language]
+                if choices and other not in choices:
+                    other = choices[0]
+            except Exception:
+                pass
+            self.shim.ratelog(logging.WARNING, "grammar", "setVocabulary: %s; switching the recogniser to %s "
+                              "and back to %s", first_error, other, language)
+            wait(asr.setLanguage(to_native(other), _async=True))
+            wait(asr.setLanguage(to_native(language), _async=True))
+            wait(asr.setVocabulary(words, spotting, _async=True))
+        except Exception as e:
+            text = qi_error_text(e)
+            log.error("the recogniser cannot take the vocabulary even after switching its language "
+                      "away and back: %s", text)
+            return u"grammar: setVocabulary failed (%s), and again after switching the language away " \
+                   u"and back (%s): the recogniser is not listening for this vocabulary" % (first_error, text)
+        log.info("the vocabulary is in place after switching the recogniser's language away and back")
+        return None
 
     def _set_language(self, key, f):
         """ALTextToSpeech's and ALSpeechRecognition's language, once per

@@ -24,9 +24,17 @@ NAOqi-like services:
   the installed behaviours are pepper_behaviors.txt (public evidence of
   Pepper's animation library, see its header) less every --uninstall PATH.
 - ALSpeechRecognition: setLanguage (Italian, English, French, ...),
-  setVocabulary(words, wordSpotting) which RAISES while the engine runs
-  (subscribed and not paused), as NAOqi refuses it; pause(bool),
-  subscribe(name), unsubscribe(name) (raises for an unknown name).
+  getLanguage, getAvailableLanguages, setVocabulary(words, wordSpotting)
+  which RAISES while the engine runs (subscribed and not paused), as NAOqi
+  refuses it; pause(bool), subscribe(name), unsubscribe(name) (raises for
+  an unknown name). The recogniser's grammar failure of real robots:
+  with --grammar-bug N every N-th setVocabulary raises "NuanceContext::
+  addContext: A grammar named "modifiable_grammar" already exists", and so
+  does every later one until the language is switched away and back (not
+  even then with --grammar-stuck); with --stale-subscription NAME the
+  recogniser and the extractors start with NAME subscribed, as left by a
+  client that died, and setVocabulary fails the same way until NAME is
+  unsubscribed.
 - ALPeoplePerception, ALGazeAnalysis, ALFaceCharacteristics, ALFaceDetection:
   subscribe and unsubscribe per name (getSubscribersInfo). As on NAOqi, an
   extractor updates its ALMemory keys and raises its events only while it
@@ -281,16 +289,24 @@ class ALAnimationPlayer:
         self._play("runTag", tag)
 
 
+GRAMMAR_ERROR = 'A grammar named "modifiable_grammar" already exists.'
+
+
 class ALSpeechRecognition:
-    def __init__(self, log, hooks):
+    def __init__(self, log, hooks, grammar_bug=0, grammar_stuck=False, stale=None):
         self._log = log
         self._hooks = hooks
         self._lock = threading.Lock()
-        self.subscribers = set()
+        self.subscribers = set([stale]) if stale else set()
+        self.stale = set([stale]) if stale else set()
         self.paused = False
         self.language = "English"
         self.vocabulary = []
         self.word_spotting = False
+        self.grammar_bug = grammar_bug
+        self.grammar_stuck = grammar_stuck
+        self.vocabulary_calls = 0
+        self.stuck = False
 
     def _running(self):
         return bool(self.subscribers) and not self.paused
@@ -310,6 +326,7 @@ class ALSpeechRecognition:
             if name not in self.subscribers:
                 raise RuntimeError("ALSpeechRecognition::unsubscribe: no subscriber named %s" % name)
             self.subscribers.discard(name)
+            self.stale.discard(name)
 
     def pause(self, paused):
         self._log.record("ALSpeechRecognition", "pause", [paused])
@@ -323,10 +340,17 @@ class ALSpeechRecognition:
                 raise RuntimeError("ALSpeechRecognition::setLanguage: the engine is running; pause it first")
             if language not in LANGUAGES:
                 raise RuntimeError("ALSpeechRecognition::setLanguage: language %s is not installed" % language)
+            if language != self.language and not self.grammar_stuck:
+                self.stuck = False  # a language switch reloads the grammars
             self.language = language
 
     def getLanguage(self):
+        self._log.record("ALSpeechRecognition", "getLanguage", [])
         return self.language
+
+    def getAvailableLanguages(self):
+        self._log.record("ALSpeechRecognition", "getAvailableLanguages", [])
+        return list(LANGUAGES)
 
     def setVocabulary(self, words, word_spotting):
         self._log.record("ALSpeechRecognition", "setVocabulary", [words, word_spotting])
@@ -336,6 +360,12 @@ class ALSpeechRecognition:
                                    "running: pause it or unsubscribe first")
             if not isinstance(words, list) or not all(isinstance(w, str) for w in words):
                 raise RuntimeError("ALSpeechRecognition::setVocabulary: words must be a list of strings")
+            self.vocabulary_calls += 1
+            if self.grammar_bug and self.vocabulary_calls % self.grammar_bug == 0:
+                self.stuck = True
+            if self.stuck or self.stale:
+                raise RuntimeError("ALSpeechRecognition::setVocabulary\n\tNuanceContext::addContext\n\t"
+                                   + GRAMMAR_ERROR)
             self.vocabulary = list(words)
             self.word_spotting = bool(word_spotting)
         self._hooks.vocabulary(list(words), bool(word_spotting), self.language)
@@ -356,11 +386,11 @@ class ALBehaviorManager:
 
 
 class Extractor:
-    def __init__(self, name, log, world):
+    def __init__(self, name, log, world, stale=None):
         self._name = name
         self._log = log
         self._lock = threading.Lock()
-        self._subs = set()
+        self._subs = set([stale]) if stale else set()
         world.extractors[name] = self
 
     def running(self):
@@ -459,6 +489,12 @@ def main():
                    help="the installed behaviours, one per line")
     p.add_argument("--uninstall", action="append", default=[], metavar="PATH",
                    help="a behaviour this robot lacks (repeatable)")
+    p.add_argument("--grammar-bug", type=int, default=0, metavar="N",
+                   help="every N-th setVocabulary leaves the recogniser's grammar stuck (0: never)")
+    p.add_argument("--grammar-stuck", action="store_true",
+                   help="a stuck grammar stays stuck even after a language switch")
+    p.add_argument("--stale-subscription", default=None, metavar="NAME",
+                   help="NAME is subscribed (recogniser and extractors) from the start, as left by a dead client")
     opts = p.parse_args()
     if not (0.01 <= opts.time_scale <= 1000):
         p.error("--time-scale must be between 0.01 and 1000")
@@ -467,7 +503,7 @@ def main():
     installed = set(read_behaviors(opts.behaviors)) - set(opts.uninstall)
     world = World()
     hooks = Hooks()
-    asr = ALSpeechRecognition(log, hooks)
+    asr = ALSpeechRecognition(log, hooks, opts.grammar_bug, opts.grammar_stuck, opts.stale_subscription)
     session = qi.Session()
     session.listenStandalone(opts.listen)
     services = [
@@ -476,10 +512,10 @@ def main():
         ("ALAnimationPlayer", ALAnimationPlayer(log, opts.time_scale, installed)),
         ("ALBehaviorManager", ALBehaviorManager(log, installed)),
         ("ALSpeechRecognition", asr),
-        ("ALPeoplePerception", Extractor("ALPeoplePerception", log, world)),
-        ("ALGazeAnalysis", Extractor("ALGazeAnalysis", log, world)),
-        ("ALFaceCharacteristics", Extractor("ALFaceCharacteristics", log, world)),
-        ("ALFaceDetection", Extractor("ALFaceDetection", log, world)),
+        ("ALPeoplePerception", Extractor("ALPeoplePerception", log, world, opts.stale_subscription)),
+        ("ALGazeAnalysis", Extractor("ALGazeAnalysis", log, world, opts.stale_subscription)),
+        ("ALFaceCharacteristics", Extractor("ALFaceCharacteristics", log, world, opts.stale_subscription)),
+        ("ALFaceDetection", Extractor("ALFaceDetection", log, world, opts.stale_subscription)),
         ("ALSystem", ALSystem(log)),
     ]
     if opts.tablet:

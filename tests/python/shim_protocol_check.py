@@ -233,7 +233,11 @@ def main():
             rc = None
         check("SIGTERM: the shim exits 0", rc == 0, "exit %s" % rc)
         c2 = calls(os.path.join(d, "fake2.calls.jsonl"))
-        uns = set(c["service"] for c in c2 if c["method"] == "unsubscribe" and c["args"] == ["sar_shim"])
+        # (after the last subscribe: the shim also drops a stale subscription
+        # under its name before subscribing)
+        last_sub = max(c["t"] for c in c2 if c["method"] == "subscribe")
+        uns = set(c["service"] for c in c2 if c["method"] == "unsubscribe" and c["args"] == ["sar_shim"]
+                  and c["t"] > last_sub)
         check("SIGTERM: every extractor and the speech recognition unsubscribed",
               uns == set(["ALPeoplePerception", "ALGazeAnalysis", "ALFaceCharacteristics", "ALFaceDetection",
                           "ALSpeechRecognition"]),
@@ -244,8 +248,65 @@ def main():
                 p.kill()
                 p.wait()
         daemon.close()
+    grammar(py, d)
     print("%d passed, %d failed" % (len(passed), len(failed)))
     return 1 if failed else 0
+
+
+def grammar(py, top):
+    """The recogniser's grammar failure, its workaround, and a stale
+    subscription left under the shim's name by a run that died."""
+    for case, extra in (("stale", ["--stale-subscription", "sar_shim", "--grammar-bug", "2"]),
+                        ("stuck", ["--grammar-bug", "2", "--grammar-stuck"])):
+        d = os.path.join(top, case)
+        os.makedirs(d)
+        daemon = Daemon(d)
+        fake, url = start_fake(py, d, 1, extra=["--no-person"] + extra)
+        shim = subprocess.Popen([py, SHIM, "--qi-url", url, "--events", "ipc://%s/events.sock" % d,
+                                 "--commands", "ipc://%s/commands.sock" % d, "--log-level", "debug"],
+                                stdout=open(os.path.join(d, "shim.log"), "w"), stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL)
+        try:
+            if hello_handshake(daemon, 15) is None:
+                check("%s: hello" % case, False, "no hello")
+                continue
+            log = os.path.join(d, "fake1.calls.jsonl")
+            daemon.send({"type": "set_language", "id": 1, "language": "Italian"})
+            daemon.wait_for(reply_for(1), 5)
+            if case == "stale":
+                asr = [(c["method"], c["args"]) for c in calls(log) if c["service"] == "ALSpeechRecognition"]
+                first = asr.index(("subscribe", ["sar_shim"])) if ("subscribe", ["sar_shim"]) in asr else -1
+                check("stale: the subscription a dead run left under the shim's name is dropped first",
+                      0 < first and ("unsubscribe", ["sar_shim"]) in asr[:first], asr[:6])
+            replies = []
+            for i, words in ((2, ["uno", "due"]), (3, ["tre", "quattro"]), (4, ["cinque"])):
+                n0 = len(calls(log))
+                daemon.send({"type": "set_vocabulary", "id": i, "words": words, "word_spotting": False})
+                r = daemon.wait_for(reply_for(i), 10)
+                replies.append((r, [(c["method"], c["args"]) for c in calls(log)[n0:]
+                                    if c["service"] == "ALSpeechRecognition"
+                                    and c["method"] in ("pause", "setVocabulary", "setLanguage")]))
+            (r1, _), (r2, seq2), (r3, _) = replies
+            if case == "stale":
+                check("stale: the first vocabulary is taken", r1 is not None and r1["ok"], repr(r1))
+                check("grammar failure (every 2nd call): worked around by switching the language away and back",
+                      r2 is not None and r2["ok"]
+                      and [m for m, _ in seq2] == ["pause", "setVocabulary", "setLanguage", "setLanguage",
+                                                   "setVocabulary", "pause"]
+                      and seq2[2][1] != ["Italian"] and seq2[3][1] == ["Italian"], "%r %r" % (r2, seq2))
+                check("grammar workaround: the next vocabularies work again", r3 is not None and r3["ok"], repr(r3))
+            else:
+                check("stuck grammar: the reply says code grammar, not a plain failure",
+                      r2 is not None and not r2["ok"] and r2.get("code") == "grammar"
+                      and "modifiable_grammar" in (r2["error"] or ""), repr(r2))
+                check("stuck grammar: the recogniser is resumed all the same",
+                      seq2[-1:] == [("pause", [False])], seq2)
+        finally:
+            for p in (shim, fake):
+                if p.poll() is None:
+                    p.kill()
+                    p.wait()
+            daemon.close()
 
 
 def hello_handshake(daemon, seconds):
