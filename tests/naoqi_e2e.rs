@@ -824,6 +824,41 @@ fn whole_game(personality: &str, seed: u64) -> Vec<(i64, i64, i64)> {
             .all(|c| c["args"].as_array().is_some_and(|a| a.len() == 1)),
         "say(text) only: the language is set once"
     );
+    // The session owned the robot: Autonomous Life (on at start, as on a
+    // woken Pepper, its dialog holding the recogniser) disabled before the
+    // first word, the head kept on the person, and all given back after
+    // the last word.
+    let states: Vec<(f64, String)> = calls
+        .iter()
+        .filter(|c| c["service"] == "ALAutonomousLife" && c["method"] == "setState")
+        .map(|c| {
+            (
+                c["t"].as_f64().unwrap_or(0.0),
+                c["args"][0].as_str().unwrap_or_default().to_string(),
+            )
+        })
+        .collect();
+    assert!(
+        states.len() == 2
+            && states[0].1 == "disabled"
+            && states[0].0 <= said[0].t
+            && states[1].1 == "solitary"
+            && states[1].0 >= said.last().unwrap().t,
+        "Autonomous Life around the session: {states:?}"
+    );
+    for (method, arg) in [("setEngagementMode", "FullyEngaged"), ("setTrackingMode", "Head")] {
+        assert!(
+            calls.iter().any(|c| c["service"] == "ALBasicAwareness"
+                && c["method"] == method
+                && c["args"][0] == arg
+                && c["t"].as_f64().unwrap_or(f64::MAX) <= said[0].t),
+            "ALBasicAwareness.{method}({arg}) before the greeting"
+        );
+    }
+    assert!(
+        !r.truth(1).iter().any(|t| t["taken_by_dialog"] == true),
+        "Autonomous Life's dialog took an answer"
+    );
     // Every animation path of both personalities was checked on the robot.
     let checked: BTreeSet<&str> = calls
         .iter()

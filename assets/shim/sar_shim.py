@@ -18,6 +18,7 @@ Usage
                        [--events ENDPOINT] [--commands ENDPOINT]
                        [--name NAME] [--poll-hz HZ] [--heartbeat S]
                        [--log-level LEVEL] [--event KEY ...] [--tablet-url URL]
+                       [--autonomous-life disabled|leave] [--basic-awareness head|off]
 
 Options (each may also come from the environment variable in brackets,
 which is what the systemd units and `shim.env` use):
@@ -50,6 +51,18 @@ which is what the systemd units and `shim.env` use):
 --log-level LEVEL   debug, info, warning or error [SAR_SHIM_LOG_LEVEL];
                     default info. Logs go to stderr.
 --event KEY         one more ALMemory event to forward (repeatable).
+--autonomous-life M during a session [SAR_SHIM_AUTONOMOUS_LIFE]: `disabled`
+                    (default) sets Autonomous Life to disabled (its
+                    launchpad focuses activities by itself and its ALDialog
+                    holds the recogniser and talks), wakes the robot if that
+                    rested it, and gives the previous state back after the
+                    session and when the shim exits; `leave` touches
+                    neither it nor basic awareness.
+--basic-awareness B with Autonomous Life disabled [SAR_SHIM_BASIC_AWARENESS]:
+                    `head` (default) keeps the head on the person
+                    (FullyEngaged, head tracking, people as the only
+                    stimulus: gaze estimation needs the face in view),
+                    `off` leaves basic awareness off.
 --tablet-url URL    the project's tablet page, shown with
                     ALTabletService.showWebview(URL) [SAR_SHIM_TABLET_URL];
                     default http://198.18.0.1/apps/sar-adapt/index.html.
@@ -111,7 +124,9 @@ What it does
   commands that were running. The daemon gone: libzmq reconnects by
   itself; nothing queues for a dead daemon (ZMQ_IMMEDIATE, small HWMs,
   ZMQ_LINGER 0).
-- SIGTERM or SIGINT: unsubscribes everything from NAOqi and exits 0.
+- SIGTERM or SIGINT: gives the robot back (Autonomous Life, basic
+  awareness) when a session had it, unsubscribes everything from NAOqi and
+  exits 0.
 """
 
 from __future__ import absolute_import, division, print_function
@@ -371,6 +386,18 @@ def qi_error_text(e):
         return one_line(s) or u"error"
     except Exception:
         return u"error (its text could not be read)"
+
+
+AWARENESS_STIMULI = (u"People", u"Touch", u"TabletTouch", u"Sound", u"Movement", u"NavigationMotion")
+
+
+def awareness_enable(ba, on):
+    """ALBasicAwareness.setEnabled (NAOqi 2.5 on), else the older
+    startAwareness/stopAwareness."""
+    try:
+        wait(ba.setEnabled(on, _async=True))
+    except Exception:
+        wait((ba.startAwareness if on else ba.stopAwareness)(_async=True))
 
 
 def is_grammar_error(text):
@@ -840,6 +867,11 @@ class Robot(object):
         self.ordering = 0
         self.language = None  # set by set_language, per NAOqi connection
         self.page_shown = False
+        # The robot taken over for a session (per NAOqi connection), and
+        # what it was like before.
+        self.taken = False
+        self.saved_life = None
+        self.saved_awareness = None
 
     # -- state visible to the main thread --
 
@@ -877,6 +909,9 @@ class Robot(object):
             self.thread.join(10.0)
         with self.lock:
             if self.session is not None:
+                if self.taken:
+                    for e in self._give_back():
+                        log.warning("giving the robot back: %s", e)
                 self._unsubscribe_all()
                 self._close_session()
         self._fail_pending("the shim is stopping")
@@ -948,7 +983,8 @@ class Robot(object):
             except Exception as e:
                 log.debug("no disconnected signal: %s", e)
             names = ["ALMemory", "ALTextToSpeech", "ALAnimationPlayer", "ALSpeechRecognition",
-                     "ALTabletService", "ALSystem", "ALBehaviorManager"] + EXTRACTORS
+                     "ALTabletService", "ALSystem", "ALBehaviorManager", "ALAutonomousLife", "ALMotion",
+                     "ALBasicAwareness"] + EXTRACTORS
             services = {}
             for name in names:
                 try:
@@ -983,6 +1019,9 @@ class Robot(object):
             self.language = None
             self.page_shown = False
             self.last_values = {}
+            self.taken = False
+            self.saved_life = None
+            self.saved_awareness = None
         log.info("connected to NAOqi %s at %s: %d events, %d extractors, speech recognition %s, tablet %s",
                  version or "(unknown version)", self.opts.qi_url, len(subscribers), len(extractors),
                  "subscribed" if asr_subscribed else "not subscribed",
@@ -1472,7 +1511,114 @@ class Robot(object):
         self._answer(key, True, None, missing=missing)
 
     def _session(self, key, f):
-        self._answer(key, True, None)
+        errors = self._take_robot() if f["active"] else self._give_back()
+        if errors:
+            self._answer(key, False, u"; ".join(errors))
+        else:
+            self._answer(key, True, None)
+
+    # -- owning the robot for a session (Autonomous Life, awareness) --
+
+    def _take_robot(self):
+        """For a session the system owns the robot: Autonomous Life as
+        --autonomous-life says (disabled: no launchpad focusing activities,
+        no ALDialog holding the recogniser and talking), the robot woken if
+        disabling life put it to rest, and basic awareness keeping the head
+        on the person (--basic-awareness). What it found is kept, to give
+        back after the session and when the shim exits."""
+        if self.opts.autonomous_life == "leave":
+            with self.lock:
+                self.taken = True
+            return []
+        errors = []
+        life = self.service("ALAutonomousLife")
+        with self.lock:
+            first = not self.taken
+            self.taken = True
+        if life is None:
+            self.shim.ratelog(logging.INFO, "nolife", "no ALAutonomousLife on this robot: nothing to disable")
+        else:
+            try:
+                state = to_text(wait(life.getState(_async=True)))
+                if first:
+                    with self.lock:
+                        self.saved_life = state
+                if state != u"disabled":
+                    wait(life.setState(to_native(u"disabled"), _async=True))
+                    log.info("Autonomous Life: %s -> disabled for the session", state)
+            except Exception as e:
+                errors.append(u"ALAutonomousLife.setState(disabled): %s" % qi_error_text(e))
+        motion = self.service("ALMotion")
+        if motion is not None:
+            try:
+                if not wait(motion.robotIsWakeUp(_async=True)):
+                    wait(motion.wakeUp(_async=True), 30000)
+                    log.info("ALMotion.wakeUp: the robot was resting")
+            except Exception as e:
+                errors.append(u"ALMotion.wakeUp: %s" % qi_error_text(e))
+        if self.opts.basic_awareness == "head":
+            errors.extend(self._awareness_on())
+        return errors
+
+    def _awareness_on(self):
+        """ALBasicAwareness on the person in front: FullyEngaged (it stays
+        with the engaged person), head only (the base does not turn), and
+        people as the only stimulus (a noise or a movement behind does not
+        turn the head away); the settings it had are kept to give back."""
+        ba = self.service("ALBasicAwareness")
+        if ba is None:
+            return [u"ALBasicAwareness not available: the head will not follow the person"]
+        errors = []
+        try:
+            with self.lock:
+                have = self.saved_awareness is not None
+            if not have:
+                saved = {"engagement": to_text(wait(ba.getEngagementMode(_async=True))),
+                         "tracking": to_text(wait(ba.getTrackingMode(_async=True))),
+                         "stimuli": {}}
+                for st in AWARENESS_STIMULI:
+                    saved["stimuli"][st] = bool(wait(ba.isStimulusDetectionEnabled(to_native(st), _async=True)))
+                with self.lock:
+                    self.saved_awareness = saved
+            wait(ba.setEngagementMode(to_native(u"FullyEngaged"), _async=True))
+            wait(ba.setTrackingMode(to_native(u"Head"), _async=True))
+            for st in AWARENESS_STIMULI:
+                wait(ba.setStimulusDetectionEnabled(to_native(st), st == u"People", _async=True))
+            awareness_enable(ba, True)
+        except Exception as e:
+            errors.append(u"ALBasicAwareness: %s" % qi_error_text(e))
+        return errors
+
+    def _give_back(self):
+        """The robot as it was before the session: basic awareness settings,
+        then Autonomous Life's state (interactive cannot be set by hand, as
+        NAOqi documents: it comes back as solitary)."""
+        with self.lock:
+            taken, self.taken = self.taken, False
+            saved_life, self.saved_life = self.saved_life, None
+            saved_aw, self.saved_awareness = self.saved_awareness, None
+        if not taken or self.opts.autonomous_life == "leave":
+            return []
+        errors = []
+        ba = self.service("ALBasicAwareness")
+        if ba is not None and saved_aw is not None:
+            try:
+                awareness_enable(ba, False)
+                wait(ba.setEngagementMode(to_native(saved_aw["engagement"]), _async=True))
+                wait(ba.setTrackingMode(to_native(saved_aw["tracking"]), _async=True))
+                for st, on in sorted(saved_aw["stimuli"].items()):
+                    wait(ba.setStimulusDetectionEnabled(to_native(st), on, _async=True))
+            except Exception as e:
+                errors.append(u"ALBasicAwareness: %s" % qi_error_text(e))
+        life = self.service("ALAutonomousLife")
+        if life is not None and saved_life and saved_life != u"disabled":
+            target = u"solitary" if saved_life == u"interactive" else saved_life
+            try:
+                wait(life.setState(to_native(target), _async=True))
+                log.info("Autonomous Life: back to %s", target)
+            except Exception as e:
+                errors.append(u"ALAutonomousLife.setState(%s): %s" % (target, qi_error_text(e)))
+        return errors
 
     def _tablet(self, key, f):
         """The project's page (showWebview(url), once per NAOqi connection)
@@ -1557,6 +1703,17 @@ def parse_args(argv):
                    help="log level [SAR_SHIM_LOG_LEVEL] (default info); logs go to stderr")
     p.add_argument("--event", action="append", default=[], metavar="KEY",
                    help="one more ALMemory event to forward (repeatable)")
+    p.add_argument("--autonomous-life", default=env("SAR_SHIM_AUTONOMOUS_LIFE") or "disabled",
+                   choices=["disabled", "leave"],
+                   help="during a session: `disabled` sets Autonomous Life to disabled (waking the robot "
+                        "if that rests it) and gives the previous state back after the session and at "
+                        "exit; `leave` touches neither it nor basic awareness [SAR_SHIM_AUTONOMOUS_LIFE] "
+                        "(default %(default)s)")
+    p.add_argument("--basic-awareness", default=env("SAR_SHIM_BASIC_AWARENESS") or "head",
+                   choices=["head", "off"],
+                   help="during a session with Autonomous Life disabled: `head` keeps the head on the "
+                        "person (FullyEngaged, head tracking, people as the only stimulus), `off` leaves "
+                        "basic awareness off [SAR_SHIM_BASIC_AWARENESS] (default %(default)s)")
     p.add_argument("--tablet-url", default=env("SAR_SHIM_TABLET_URL") or DEFAULT_TABLET_URL,
                    help="the project's tablet page, shown with ALTabletService.showWebview "
                         "[SAR_SHIM_TABLET_URL] (default %(default)s)")

@@ -40,6 +40,20 @@ NAOqi-like services:
   extractor updates its ALMemory keys and raises its events only while it
   has a subscriber (the person checks World.running); keys it stopped
   updating keep their last values.
+- ALAutonomousLife (--life: solitary by default, as a woken Pepper):
+  getState, setState (disabled, solitary, safeguard; "interactive" is
+  refused, NAOqi enters it only by focusing an activity). Disabled puts the
+  robot to rest (ALMotion.robotIsWakeUp false) and turns basic awareness
+  off; solitary or interactive wakes it, turns awareness on with life's
+  settings (Unengaged, BodyRotation, every stimulus) and runs ALDialog.
+- ALDialog, running while life is on, competes for the recogniser as on a
+  woken Pepper: it holds its "modifiable_grammar" (setVocabulary raises the
+  NuanceContext error) and takes what the person says (no WordRecognized
+  for us; the dialog answers instead: a `dialog_said` note in the log).
+- ALMotion: wakeUp, rest, robotIsWakeUp. ALBasicAwareness: setEnabled,
+  isEnabled, startAwareness, stopAwareness, isAwarenessRunning,
+  set/getEngagementMode, set/getTrackingMode,
+  set/isStimulusDetectionEnabled.
 - ALSystem: systemVersion(). ALTabletService only with --tablet:
   showWebview([url]) (the URL shown is kept), hideWebview, loadUrl,
   showImage, executeJS.
@@ -293,9 +307,10 @@ GRAMMAR_ERROR = 'A grammar named "modifiable_grammar" already exists.'
 
 
 class ALSpeechRecognition:
-    def __init__(self, log, hooks, grammar_bug=0, grammar_stuck=False, stale=None):
+    def __init__(self, log, hooks, grammar_bug=0, grammar_stuck=False, stale=None, dialog=None):
         self._log = log
         self._hooks = hooks
+        self._dialog = dialog
         self._lock = threading.Lock()
         self.subscribers = set([stale]) if stale else set()
         self.stale = set([stale]) if stale else set()
@@ -363,7 +378,7 @@ class ALSpeechRecognition:
             self.vocabulary_calls += 1
             if self.grammar_bug and self.vocabulary_calls % self.grammar_bug == 0:
                 self.stuck = True
-            if self.stuck or self.stale:
+            if self.stuck or self.stale or (self._dialog is not None and self._dialog.running()):
                 raise RuntimeError("ALSpeechRecognition::setVocabulary\n\tNuanceContext::addContext\n\t"
                                    + GRAMMAR_ERROR)
             self.vocabulary = list(words)
@@ -452,6 +467,127 @@ class ALTabletService:
         self._log.record("ALTabletService", "executeJS", [js])
 
 
+class ALMotion:
+    def __init__(self, log):
+        self._log = log
+        self.awake = True
+
+    def wakeUp(self):
+        self._log.record("ALMotion", "wakeUp", [])
+        self.awake = True
+
+    def rest(self):
+        self._log.record("ALMotion", "rest", [])
+        self.awake = False
+
+    def robotIsWakeUp(self):
+        self._log.record("ALMotion", "robotIsWakeUp", [])
+        return self.awake
+
+
+STIMULI = ["People", "Touch", "TabletTouch", "Sound", "Movement", "NavigationMotion"]
+
+
+class ALBasicAwareness:
+    def __init__(self, log):
+        self._log = log
+        self.enabled = False
+        self.engagement = "Unengaged"
+        self.tracking = "BodyRotation"
+        self.stimuli = {s: True for s in STIMULI}
+
+    def life_defaults(self, on):
+        self.enabled = on
+        self.engagement, self.tracking = "Unengaged", "BodyRotation"
+        self.stimuli = {s: True for s in STIMULI}
+
+    def setEnabled(self, on):
+        self._log.record("ALBasicAwareness", "setEnabled", [on])
+        self.enabled = bool(on)
+
+    def isEnabled(self):
+        return self.enabled
+
+    def startAwareness(self):
+        self._log.record("ALBasicAwareness", "startAwareness", [])
+        self.enabled = True
+
+    def stopAwareness(self):
+        self._log.record("ALBasicAwareness", "stopAwareness", [])
+        self.enabled = False
+
+    def isAwarenessRunning(self):
+        return self.enabled
+
+    def setEngagementMode(self, mode):
+        self._log.record("ALBasicAwareness", "setEngagementMode", [mode])
+        if mode not in ("Unengaged", "FullyEngaged", "SemiEngaged"):
+            raise RuntimeError("ALBasicAwareness::setEngagementMode: unknown mode %s" % mode)
+        self.engagement = mode
+
+    def getEngagementMode(self):
+        return self.engagement
+
+    def setTrackingMode(self, mode):
+        self._log.record("ALBasicAwareness", "setTrackingMode", [mode])
+        if mode not in ("Head", "BodyRotation", "WholeBody", "MoveContextually"):
+            raise RuntimeError("ALBasicAwareness::setTrackingMode: unknown mode %s" % mode)
+        self.tracking = mode
+
+    def getTrackingMode(self):
+        return self.tracking
+
+    def setStimulusDetectionEnabled(self, stimulus, on):
+        self._log.record("ALBasicAwareness", "setStimulusDetectionEnabled", [stimulus, on])
+        if stimulus not in STIMULI:
+            raise RuntimeError("ALBasicAwareness::setStimulusDetectionEnabled: unknown stimulus %s" % stimulus)
+        self.stimuli[stimulus] = bool(on)
+
+    def isStimulusDetectionEnabled(self, stimulus):
+        return self.stimuli.get(stimulus, False)
+
+
+class ALDialog:
+    """Autonomous Life's dialog: runs while life is on."""
+
+    def __init__(self, log):
+        self._log = log
+        self.on = False
+
+    def running(self):
+        return self.on
+
+    def getActivatedTopics(self):
+        return ["lexicon_enu", "basic_channel"] if self.on else []
+
+
+class ALAutonomousLife:
+    def __init__(self, log, state, motion, awareness, dialog):
+        self._log = log
+        self._motion = motion
+        self._awareness = awareness
+        self._dialog = dialog
+        self.state = None
+        self._enter(state)
+
+    def _enter(self, state):
+        self.state = state
+        on = state in ("solitary", "interactive")
+        self._dialog.on = on
+        self._awareness.life_defaults(on)
+        self._motion.awake = on or state == "safeguard" and self._motion.awake
+
+    def getState(self):
+        self._log.record("ALAutonomousLife", "getState", [])
+        return self.state
+
+    def setState(self, state):
+        self._log.record("ALAutonomousLife", "setState", [state])
+        if state not in ("disabled", "solitary", "safeguard"):
+            raise RuntimeError("ALAutonomousLife::setState: cannot set state %s" % state)
+        self._enter(state)
+
+
 class Hooks:
     """Calls from the robot's services into the person (set later)."""
 
@@ -493,6 +629,8 @@ def main():
                    help="every N-th setVocabulary leaves the recogniser's grammar stuck (0: never)")
     p.add_argument("--grammar-stuck", action="store_true",
                    help="a stuck grammar stays stuck even after a language switch")
+    p.add_argument("--life", default="solitary", choices=["solitary", "disabled", "interactive"],
+                   help="Autonomous Life's state at start (default solitary, a woken Pepper)")
     p.add_argument("--stale-subscription", default=None, metavar="NAME",
                    help="NAME is subscribed (recogniser and extractors) from the start, as left by a dead client")
     opts = p.parse_args()
@@ -503,7 +641,11 @@ def main():
     installed = set(read_behaviors(opts.behaviors)) - set(opts.uninstall)
     world = World()
     hooks = Hooks()
-    asr = ALSpeechRecognition(log, hooks, opts.grammar_bug, opts.grammar_stuck, opts.stale_subscription)
+    dialog = ALDialog(log)
+    motion = ALMotion(log)
+    awareness = ALBasicAwareness(log)
+    life = ALAutonomousLife(log, opts.life, motion, awareness, dialog)
+    asr = ALSpeechRecognition(log, hooks, opts.grammar_bug, opts.grammar_stuck, opts.stale_subscription, dialog)
     session = qi.Session()
     session.listenStandalone(opts.listen)
     services = [
@@ -511,6 +653,10 @@ def main():
         ("ALTextToSpeech", ALTextToSpeech(log, opts.time_scale, hooks)),
         ("ALAnimationPlayer", ALAnimationPlayer(log, opts.time_scale, installed)),
         ("ALBehaviorManager", ALBehaviorManager(log, installed)),
+        ("ALAutonomousLife", life),
+        ("ALDialog", dialog),
+        ("ALMotion", motion),
+        ("ALBasicAwareness", awareness),
         ("ALSpeechRecognition", asr),
         ("ALPeoplePerception", Extractor("ALPeoplePerception", log, world, opts.stale_subscription)),
         ("ALGazeAnalysis", Extractor("ALGazeAnalysis", log, world, opts.stale_subscription)),
@@ -537,7 +683,7 @@ def main():
 
     person = None
     if not opts.no_person:
-        person = person_mod.Person(world, asr, log, opts.truth, seed=opts.seed, scale=opts.time_scale,
+        person = person_mod.Person(world, asr, log, opts.truth, seed=opts.seed, scale=opts.time_scale, dialog=dialog,
                                    recipes_dir=opts.recipes, p_right=opts.p_right,
                                    min_delay=opts.min_answer_delay)
         hooks.person = person

@@ -33,7 +33,8 @@ the recipes; without them the person answers with a random vocabulary word.
   yes/no vocabulary, as WordRecognized [phrase, confidence] (wrapped as
   "<...> phrase <...>" with word spotting), confidence 0.55..0.95,
   sometimes a second hypothesis far below the daemon's threshold. Only
-  while ALSpeechRecognition runs (subscribed, not paused): otherwise the
+  while ALSpeechRecognition runs (subscribed, not paused), and not while
+  Autonomous Life's ALDialog runs (it takes the answer): otherwise the
   answer is not heard. A `say` that starts before the answer cancels it.
 - Each answer is written to --truth (JSON Lines): question index, attempt,
   right, option, phrase, confidence, gaze, smile, heard.
@@ -107,9 +108,11 @@ def load_questions(recipes_dir):
 
 
 class Person:
-    def __init__(self, world, asr, log, truth_path, seed, scale, recipes_dir, p_right=0.7, min_delay=0.8):
+    def __init__(self, world, asr, log, truth_path, seed, scale, recipes_dir, p_right=0.7, min_delay=0.8,
+                 dialog=None):
         self.w = world
         self.asr = asr
+        self.dialog = dialog
         self.log = log
         self.truth = open(truth_path, "a", encoding="utf-8") if truth_path else None
         self.seed = seed
@@ -270,7 +273,13 @@ class Person:
                     value += [("<...> %s <...>" % rng.choice(others)) if self.spotting else rng.choice(others),
                               round(conf * 0.3, 3)]
             heard = self.asr.running()
-            record.update({"phrase": phrase, "confidence": conf, "value": value, "heard": heard})
+            taken = heard and self.dialog is not None and self.dialog.running()
+            if taken:
+                # Autonomous Life's dialog holds the recogniser: it takes
+                # the answer (and talks back); the robot's game never hears it.
+                heard = False
+            record.update({"phrase": phrase, "confidence": conf, "value": value, "heard": heard,
+                           "taken_by_dialog": taken})
             self.answered_generation = generation
             self.answers += 1
             if plan is not None:
@@ -280,6 +289,8 @@ class Person:
         if heard:
             self.w.raise_event("WordRecognized", value)
         self.log.note("person_said", **{k: v for k, v in record.items() if k != "t"})
+        if record.get("taken_by_dialog"):
+            self.log.note("dialog_said", text="Sorry, I didn't get that.", heard=phrase)
         if self.truth:
             self.truth.write(json.dumps(record, ensure_ascii=False) + "\n")
             self.truth.flush()

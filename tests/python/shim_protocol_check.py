@@ -225,6 +225,10 @@ def main():
         daemon.send({"type": "hello", "protocol": PROTOCOL, "software": "check"})
         check("hello to a restarted daemon", daemon.wait_for(lambda m: m.get("type") == "hello", 3) is not None)
         check("the shim is still running", shim.poll() is None, "exit %s" % shim.poll())
+        # SIGTERM in a session: the robot is given back too.
+        daemon.send({"type": "session", "id": 303, "active": True})
+        r = daemon.wait_for(reply_for(303), 10)
+        check("session on the restarted NAOqi", r is not None and r["ok"], repr(r))
         # SIGTERM: unsubscribe and exit 0.
         shim.send_signal(signal.SIGTERM)
         try:
@@ -238,6 +242,9 @@ def main():
         last_sub = max(c["t"] for c in c2 if c["method"] == "subscribe")
         uns = set(c["service"] for c in c2 if c["method"] == "unsubscribe" and c["args"] == ["sar_shim"]
                   and c["t"] > last_sub)
+        states = [c["args"] for c in c2 if c["method"] == "setState"]
+        check("SIGTERM during a session: Autonomous Life given back", states[-2:] == [["disabled"], ["solitary"]],
+              states)
         check("SIGTERM: every extractor and the speech recognition unsubscribed",
               uns == set(["ALPeoplePerception", "ALGazeAnalysis", "ALFaceCharacteristics", "ALFaceDetection",
                           "ALSpeechRecognition"]),
@@ -256,14 +263,16 @@ def main():
 def grammar(py, top):
     """The recogniser's grammar failure, its workaround, and a stale
     subscription left under the shim's name by a run that died."""
-    for case, extra in (("stale", ["--stale-subscription", "sar_shim", "--grammar-bug", "2"]),
-                        ("stuck", ["--grammar-bug", "2", "--grammar-stuck"])):
+    for case, extra in (("stale", ["--life", "disabled", "--stale-subscription", "sar_shim", "--grammar-bug", "2"]),
+                        ("stuck", ["--life", "disabled", "--grammar-bug", "2", "--grammar-stuck"]),
+                        ("leave", [])):
         d = os.path.join(top, case)
         os.makedirs(d)
         daemon = Daemon(d)
         fake, url = start_fake(py, d, 1, extra=["--no-person"] + extra)
         shim = subprocess.Popen([py, SHIM, "--qi-url", url, "--events", "ipc://%s/events.sock" % d,
-                                 "--commands", "ipc://%s/commands.sock" % d, "--log-level", "debug"],
+                                 "--commands", "ipc://%s/commands.sock" % d, "--log-level", "debug"]
+                                + (["--autonomous-life", "leave"] if case == "leave" else []),
                                 stdout=open(os.path.join(d, "shim.log"), "w"), stderr=subprocess.STDOUT,
                                 stdin=subprocess.DEVNULL)
         try:
@@ -271,8 +280,19 @@ def grammar(py, top):
                 check("%s: hello" % case, False, "no hello")
                 continue
             log = os.path.join(d, "fake1.calls.jsonl")
+            daemon.send({"type": "session", "id": 9, "active": True})
+            daemon.wait_for(reply_for(9), 10)
             daemon.send({"type": "set_language", "id": 1, "language": "Italian"})
             daemon.wait_for(reply_for(1), 5)
+            if case == "leave":
+                touched = [c for c in calls(log) if c["service"] in ("ALAutonomousLife", "ALBasicAwareness")
+                           and c["method"].startswith("set")]
+                check("--autonomous-life leave: neither life nor awareness touched", not touched, touched)
+                daemon.send({"type": "set_vocabulary", "id": 2, "words": ["uno"], "word_spotting": False})
+                r = daemon.wait_for(reply_for(2), 10)
+                check("life left on: its dialog holds the recogniser (code grammar)",
+                      r is not None and not r["ok"] and r.get("code") == "grammar", repr(r))
+                continue
             if case == "stale":
                 asr = [(c["method"], c["args"]) for c in calls(log) if c["service"] == "ALSpeechRecognition"]
                 first = asr.index(("subscribe", ["sar_shim"])) if ("subscribe", ["sar_shim"]) in asr else -1
@@ -449,6 +469,38 @@ def run(daemon, d, py, url, shim):
     check("animate: run and runTag called", any(c["method"] == "run" and c["args"] == ["animations/Stand/Gestures/Hey_1"]
                                                 for c in c1) and any(c["method"] == "runTag" for c in c1))
 
+    # A session takes the robot over: Autonomous Life (on, as on a woken
+    # Pepper, with its dialog holding the recogniser) disabled, the robot
+    # woken, basic awareness on the person; given back after the session.
+    f1 = os.path.join(d, "fake1.calls.jsonl")
+    n0 = len(calls(f1))
+    daemon.send({"type": "session", "id": 99, "active": True})
+    r = daemon.wait_for(reply_for(99), 10)
+    check("session start ok", r is not None and r["ok"], repr(r))
+    took = [(c["service"], c["method"], c["args"]) for c in calls(f1)[n0:]
+            if c["service"] in ("ALAutonomousLife", "ALMotion", "ALBasicAwareness") and c["method"] not in
+            ("getState", "robotIsWakeUp")]
+    check("session start: Autonomous Life disabled, then the resting robot woken",
+          took[:2] == [("ALAutonomousLife", "setState", ["disabled"]), ("ALMotion", "wakeUp", [])], took)
+    check("session start: basic awareness keeps the head on the person",
+          ("ALBasicAwareness", "setEngagementMode", ["FullyEngaged"]) in took
+          and ("ALBasicAwareness", "setTrackingMode", ["Head"]) in took
+          and ("ALBasicAwareness", "setStimulusDetectionEnabled", ["People", True]) in took
+          and ("ALBasicAwareness", "setStimulusDetectionEnabled", ["Sound", False]) in took
+          and took[-1:] == [("ALBasicAwareness", "setEnabled", [True])], took)
+    n0 = len(calls(f1))
+    daemon.send({"type": "session", "id": 102, "active": False})
+    r = daemon.wait_for(reply_for(102), 10)
+    back = [(c["service"], c["method"], c["args"]) for c in calls(f1)[n0:]
+            if c["method"] in ("setState", "setEngagementMode", "setTrackingMode", "setEnabled")]
+    check("session end: the robot given back as it was (solitary, life's awareness settings)",
+          r is not None and r["ok"] and back == [("ALBasicAwareness", "setEnabled", [False]),
+                                                 ("ALBasicAwareness", "setEngagementMode", ["Unengaged"]),
+                                                 ("ALBasicAwareness", "setTrackingMode", ["BodyRotation"]),
+                                                 ("ALAutonomousLife", "setState", ["solitary"])],
+          "%r %r" % (r, back))
+    daemon.send({"type": "session", "id": 103, "active": True})
+    daemon.wait_for(reply_for(103), 10)
     # Language, once: TTS and recogniser (paused around it); a say sent
     # right behind it runs after it.
     n0 = len(calls(os.path.join(d, "fake1.calls.jsonl")))
@@ -495,9 +547,6 @@ def run(daemon, d, py, url, shim):
     asked = [c["args"][0] for c in calls(os.path.join(d, "fake1.calls.jsonl"))
              if c["method"] == "isBehaviorInstalled"]
     check("check_animations: isBehaviorInstalled for each path", asked[-4:] == paths, asked)
-    daemon.send({"type": "session", "id": 99, "active": True})
-    r = daemon.wait_for(reply_for(99), 5)
-    check("session ok", r is not None and r["ok"], repr(r))
     # A question: the person answers, the shim forwards WordRecognized.
     daemon.send({"type": "say", "id": 87, "text": "Cominciamo?", "volume": 80,
                  "speed": 100, "pitch": 100})
