@@ -18,6 +18,18 @@
 # --no-units    do not install systemd units.
 # DESTDIR=/stage  stages a --system install under /stage (packaging, tests).
 #
+# The shim's Python: on NAOqi 2.5 `qi` exists only for Python 2.7, so the
+# installer finds the interpreter that imports it (SAR_ADAPT_PYTHONS, default
+# "python2.7 python2 python python3", each as it is and with PYTHONPATH set to
+# each of SAR_ADAPT_QI_PATHS, default NAOqi 2.5's
+# /opt/aldebaran/lib/python2.7/site-packages) and writes it, and that
+# PYTHONPATH when it was needed, into the shim's unit and the launcher.
+# SAR_SHIM_PYTHON=/path/to/python chooses it by hand.
+#
+# The tablet page (assets/tablet, a NAOqi app) goes to the robot's apps
+# folder, ~nao/.local/share/PackageManager/apps/sar-adapt/ (SAR_ADAPT_APPS_DIR
+# to put it elsewhere), served at http://198.18.0.1/apps/sar-adapt/.
+#
 # A config (or Q-table) you changed is never overwritten: the default that was
 # installed last time is recorded by checksum in <config dir>/.installed.sha256;
 # when the file differs from it, the new default goes beside it as
@@ -145,13 +157,54 @@ install_unit() { # src dst
             -e "s#%h/\.config/sar-adapt#$(esc "$CONFDIR")#g" \
             -e "s#%h/\.local/share/sar-adapt#$(esc "$DATADIR")#g" "$1" > "$2.tmp.$$"
     fi
+    case $(basename "$1") in
+        sar-adapt-shim.service)
+            if [ -n "$SHIM_PY" ]; then
+                sed -e "s#^ExecStart=/usr/bin/python3 #ExecStart=$(esc "$SHIM_PY") #" "$2.tmp.$$" > "$2.tmp2.$$"
+                mv -f "$2.tmp2.$$" "$2.tmp.$$"
+            fi
+            if [ -n "$SHIM_PYPATH" ]; then
+                sed -e "s#^Environment=PYTHONDONTWRITEBYTECODE=1\$#&\\
+Environment=PYTHONPATH=$(esc "$SHIM_PYPATH")#" "$2.tmp.$$" > "$2.tmp2.$$"
+                mv -f "$2.tmp2.$$" "$2.tmp.$$"
+            fi
+            ;;
+    esac
     chmod 644 "$2.tmp.$$"
     mv -f "$2.tmp.$$" "$2"
     say "  installed $2"
 }
 
+# The interpreter that imports NAOqi's `qi`, and the PYTHONPATH it needs.
+SHIM_PY= SHIM_PYPATH=
+find_shim_python() {
+    if [ -n "${SAR_SHIM_PYTHON:-}" ]; then SHIM_PY=$SAR_SHIM_PYTHON; return 0; fi
+    qi_paths=${SAR_ADAPT_QI_PATHS-/opt/aldebaran/lib/python2.7/site-packages}
+    for cand in ${SAR_ADAPT_PYTHONS:-python2.7 python2 python python3}; do
+        exe=$(command -v "$cand" 2>/dev/null) || continue
+        if "$exe" -c 'import qi' >/dev/null 2>&1; then SHIM_PY=$exe; return 0; fi
+        old_ifs=$IFS; IFS=:
+        for qp in $qi_paths; do
+            IFS=$old_ifs
+            [ -d "$qp" ] || continue
+            if PYTHONPATH=$qp${PYTHONPATH:+:$PYTHONPATH} "$exe" -c 'import qi' >/dev/null 2>&1; then
+                SHIM_PY=$exe SHIM_PYPATH=$qp; return 0
+            fi
+        done
+        IFS=$old_ifs
+    done
+    return 1
+}
+
 kept=0
 say "Installing sar-adapt $VERSION ($mode) from $SRC"
+if find_shim_python; then
+    say "  the shim's Python: $SHIM_PY${SHIM_PYPATH:+ (PYTHONPATH=$SHIM_PYPATH)} (it imports NAOqi's qi)"
+else
+    say "  WARNING: no Python here imports NAOqi's qi (tried ${SAR_ADAPT_PYTHONS:-python2.7 python2 python python3},"
+    say "           also with PYTHONPATH=${SAR_ADAPT_QI_PATHS-/opt/aldebaran/lib/python2.7/site-packages});"
+    say "           the shim's unit keeps /usr/bin/python3: rerun with SAR_SHIM_PYTHON=/path/to/python"
+fi
 
 # --- binary and assets --------------------------------------------------------
 P=$DESTDIR$PREFIX
@@ -159,7 +212,12 @@ mkdir -p "$P/bin" "$P/share/doc/sar-adapt"
 copy_atomic "$SRC/bin/sar-adapt" "$P/bin/sar-adapt" 755
 say "  installed $P/bin/sar-adapt"
 if [ -f "$SRC/bin/sar-adapt-launch.sh" ]; then
-    copy_atomic "$SRC/bin/sar-adapt-launch.sh" "$P/bin/sar-adapt-launch.sh" 755
+    # The launcher gets the interpreter found above (its INSTALLED_* lines).
+    sed -e "s#^INSTALLED_PYTHON=.*#INSTALLED_PYTHON=\"$(esc "$SHIM_PY")\"#" \
+        -e "s#^INSTALLED_PYTHONPATH=.*#INSTALLED_PYTHONPATH=\"$(esc "$SHIM_PYPATH")\"#" \
+        "$SRC/bin/sar-adapt-launch.sh" > "$P/bin/sar-adapt-launch.sh.tmp.$$"
+    chmod 755 "$P/bin/sar-adapt-launch.sh.tmp.$$"
+    mv -f "$P/bin/sar-adapt-launch.sh.tmp.$$" "$P/bin/sar-adapt-launch.sh"
 fi
 # Assets: the shipped tree, replaced whole (nothing in it is the user's).
 rm -rf "$P/share/sar-adapt.new"
@@ -174,6 +232,29 @@ for d in "$SRC/doc/README.md" "$SRC/systemd/autoload/README.md"; do
     case $d in */autoload/*) n=autoload.md ;; *) n=README.md ;; esac
     cp "$d" "$P/share/doc/sar-adapt/$n"
 done
+
+# --- the tablet page (a NAOqi app) ---------------------------------------------
+if [ -d "$SRC/assets/tablet/html" ]; then
+    if [ -n "${SAR_ADAPT_APPS_DIR:-}" ]; then
+        APPS=$SAR_ADAPT_APPS_DIR
+    elif [ "$mode" = system ]; then
+        APPS=/home/nao/.local/share/PackageManager/apps
+    else
+        APPS=$HOME/.local/share/PackageManager/apps
+    fi
+    A=$DESTDIR$APPS/sar-adapt
+    rm -rf "$A.new"
+    mkdir -p "$A.new"
+    cp -R "$SRC/assets/tablet/." "$A.new/"
+    # The robot's web server reads it as another user: world-readable.
+    chmod -R a+rX "$A.new"
+    rm -rf "$A"
+    mv "$A.new" "$A"
+    if [ "$mode" = system ] && [ -z "$DESTDIR" ] && id nao >/dev/null 2>&1; then
+        chown -R nao "$A" 2>/dev/null || say "  warning: could not chown $A to nao"
+    fi
+    say "  installed $A/ (the tablet page: http://198.18.0.1/apps/sar-adapt/index.html)"
+fi
 
 # --- config -----------------------------------------------------------------
 mkdir -p "$DESTDIR$CONFDIR"

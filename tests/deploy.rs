@@ -338,6 +338,9 @@ fn install(top: &Path, home: &Path, args: &[&OsStr]) -> String {
         .args(args)
         .env("HOME", home)
         .env("SAR_ADAPT_NO_SYSTEMCTL", "1")
+        // No interpreter of this machine stands in for the robot's: the
+        // units keep the shipped one (the_installer_writes_* tests detection).
+        .env("SAR_ADAPT_PYTHONS", "sar-adapt-no-such-python")
         .env_remove("XDG_CONFIG_HOME")
         .env_remove("XDG_DATA_HOME")
         .env_remove("XDG_STATE_HOME")
@@ -653,6 +656,7 @@ fn system_install_into_destdir() {
     cmd.arg(top.join("install.sh"))
         .arg("--system")
         .env("DESTDIR", &stage)
+        .env("SAR_ADAPT_PYTHONS", "sar-adapt-no-such-python")
         .env("SAR_ADAPT_NO_SYSTEMCTL", "1");
     let (so, _) = run_ok(&mut cmd);
     assert_runs_version(&stage.join("opt/sar-adapt/bin/sar-adapt"));
@@ -675,6 +679,110 @@ fn system_install_into_destdir() {
         so.contains("systemctl enable --now"),
         "install.sh should say how to start it:\n{so}"
     );
+    // The tablet page into nao's NAOqi apps folder.
+    let app = stage.join("home/nao/.local/share/PackageManager/apps/sar-adapt");
+    assert_eq!(
+        read(&app.join("html/index.html")),
+        read(&root().join("assets/tablet/html/index.html")),
+        "{so}"
+    );
+}
+
+#[test]
+fn the_installer_writes_the_python_that_imports_qi_and_installs_the_tablet_page() {
+    let t = TempDir::new("pyqi");
+    let top = unpack(&bundle(&t.join("dist"), None), &t.join("unpack"));
+    // A robot where only `python2.7` imports `qi`, and only with NAOqi's
+    // site-packages on PYTHONPATH (NAOqi 2.5): python3 is there too.
+    let bin = t.join("bin");
+    let qi = t.join("aldebaran/site-packages");
+    fs::create_dir_all(&bin).unwrap();
+    fs::create_dir_all(&qi).unwrap();
+    // Importable only by the interpreter started as python2.7.
+    fs::write(
+        qi.join("qi.py"),
+        "import os, sys\nif not os.path.basename(sys.executable).startswith('python2'):\n    raise ImportError('qi is for Python 2.7 here')\n",
+    )
+    .unwrap();
+    // The real interpreter (not a version manager's shim script).
+    let py3 = PathBuf::from(
+        text(
+            &run(Command::new("python3")
+                .args(["-c", "import sys; print(sys.executable)"]))
+            .stdout,
+        )
+        .trim(),
+    );
+    std::os::unix::fs::symlink(&py3, bin.join("python2.7")).unwrap();
+    std::os::unix::fs::symlink(&py3, bin.join("python3")).unwrap();
+    let home = t.join("home");
+    fs::create_dir_all(&home).unwrap();
+    let out = run(Command::new("sh")
+        .arg(top.join("install.sh"))
+        .env("HOME", &home)
+        .env("PATH", format!("{}:/usr/bin:/bin", bin.display()))
+        .env("SAR_ADAPT_NO_SYSTEMCTL", "1")
+        .env("SAR_ADAPT_QI_PATHS", &qi)
+        .env_remove("SAR_ADAPT_PYTHONS")
+        .env_remove("SAR_SHIM_PYTHON")
+        .env_remove("PYTHONPATH")
+        .env_remove("XDG_CONFIG_HOME")
+        .env_remove("XDG_DATA_HOME")
+        .env_remove("XDG_STATE_HOME"));
+    let log = format!("{}{}", text(&out.stdout), text(&out.stderr));
+    assert!(out.status.success(), "{log}");
+    let py2 = bin.join("python2.7");
+    let unit = read(&home.join(".config/systemd/user/sar-adapt-shim.service"));
+    assert!(
+        unit.lines().any(|l| l.starts_with(&format!("ExecStart={} ", py2.display()))),
+        "the shim unit should start {}:\n{unit}\n{log}",
+        py2.display()
+    );
+    assert!(
+        unit.lines().any(|l| l == format!("Environment=PYTHONPATH={}", qi.display())),
+        "{unit}"
+    );
+    let launcher = read(&home.join(".local/opt/sar-adapt/bin/sar-adapt-launch.sh"));
+    assert!(
+        launcher.contains(&format!("INSTALLED_PYTHON=\"{}\"", py2.display()))
+            && launcher.contains(&format!("INSTALLED_PYTHONPATH=\"{}\"", qi.display())),
+        "{log}"
+    );
+    assert!(log.contains("the shim's Python:"), "{log}");
+    // The installed user units still verify.
+    let staged = TempDir::new("verify-pyqi");
+    let units = stage_units(&home.join(".config/systemd/user"), staged.path());
+    verify(&units, true, &staged);
+    // The tablet page, as a NAOqi app, readable by the robot's web server.
+    let app = home.join(".local/share/PackageManager/apps/sar-adapt");
+    for f in ["manifest.xml", "html/index.html", "html/sar-qi.js", "html/sar-tablet.js", "html/sar-adapt.css"] {
+        assert_eq!(
+            read(&app.join(f)),
+            read(&root().join("assets/tablet").join(f)),
+            "{f}"
+        );
+    }
+    use std::os::unix::fs::PermissionsExt;
+    let mode = fs::metadata(app.join("html/index.html")).unwrap().permissions().mode();
+    assert_eq!(mode & 0o004, 0o004, "index.html not world-readable: {mode:o}");
+    // No Python imports qi: a loud warning, the unit keeps the shipped one.
+    let home2 = t.join("home2");
+    fs::create_dir_all(&home2).unwrap();
+    let out = run(Command::new("sh")
+        .arg(top.join("install.sh"))
+        .env("HOME", &home2)
+        .env("SAR_ADAPT_NO_SYSTEMCTL", "1")
+        .env("SAR_ADAPT_QI_PATHS", "")
+        .env("SAR_ADAPT_PYTHONS", "python3")
+        .env_remove("SAR_SHIM_PYTHON")
+        .env_remove("PYTHONPATH")
+        .env_remove("XDG_CONFIG_HOME")
+        .env_remove("XDG_DATA_HOME")
+        .env_remove("XDG_STATE_HOME"));
+    let log = text(&out.stdout);
+    assert!(out.status.success() && log.contains("WARNING: no Python here imports NAOqi's qi"), "{log}");
+    assert!(read(&home2.join(".config/systemd/user/sar-adapt-shim.service"))
+        .contains("ExecStart=/usr/bin/python3 "));
 }
 
 #[test]

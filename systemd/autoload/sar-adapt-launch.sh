@@ -14,7 +14,8 @@
 # Environment (all optional):
 #   SAR_ADAPT_PREFIX   install prefix (default: the directory above this script's bin/)
 #   SAR_ADAPT_CONFIG   config file (default ~/.config/sar-adapt/sar-adapt.toml)
-#   SAR_SHIM_PYTHON    interpreter for the shim (default: python3, else python)
+#   SAR_SHIM_PYTHON    interpreter for the shim (default: the one install.sh
+#                      found importing NAOqi's qi, else python3, else python)
 #   ~/.config/sar-adapt/shim.env (KEY=value lines, as for systemd's EnvironmentFile=)
 #   is read first and exported, e.g. PYTHONPATH=/opt/aldebaran/lib/python2.7/site-packages
 # POSIX sh: runs with busybox sh or bash on NAOqi OS.
@@ -116,8 +117,17 @@ stop_one() { # name
     rm -f "$STATE/$name.pid" "$STATE/$name.child"
 }
 
+# Written by install.sh: the interpreter that imports NAOqi's qi, and the
+# PYTHONPATH it needs (NAOqi 2.5: Python 2.7, /opt/aldebaran/lib/python2.7/site-packages).
+INSTALLED_PYTHON=""
+INSTALLED_PYTHONPATH=""
+if [ -n "$INSTALLED_PYTHONPATH" ]; then
+    export PYTHONPATH="$INSTALLED_PYTHONPATH${PYTHONPATH:+:$PYTHONPATH}"
+fi
+
 python_for_shim() {
     if [ -n "${SAR_SHIM_PYTHON:-}" ]; then echo "$SAR_SHIM_PYTHON"; return; fi
+    if [ -n "$INSTALLED_PYTHON" ]; then echo "$INSTALLED_PYTHON"; return; fi
     for p in python3 python; do
         if command -v "$p" >/dev/null 2>&1; then command -v "$p"; return; fi
     done
