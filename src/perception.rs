@@ -1139,10 +1139,20 @@ mod tests {
     #[test]
     fn a_person_no_longer_visible_is_not_looking() {
         let mut p = est();
-        used(&mut p, &key("1", "IsLookingAtRobot"), Value::Boolean(true), t(1.0));
+        used(
+            &mut p,
+            &key("1", "IsLookingAtRobot"),
+            Value::Boolean(true),
+            t(1.0),
+        );
         used(&mut p, &key("1", "GazeDirection"), pair(0.0, 0.0), t(1.0));
         assert_eq!(gaze_at(&p, t(1.1)), GazeSample::Class(Gaze::Robot));
-        used(&mut p, &key("1", "IsVisible"), Value::Boolean(false), t(1.2));
+        used(
+            &mut p,
+            &key("1", "IsVisible"),
+            Value::Boolean(false),
+            t(1.2),
+        );
         assert!(!p.present(t(1.3)));
         assert_eq!(gaze_at(&p, t(1.3)), GazeSample::Absent);
         // Visible again with fresh readings: back.

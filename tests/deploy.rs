@@ -707,9 +707,7 @@ fn the_installer_writes_the_python_that_imports_qi_and_installs_the_tablet_page(
     // The real interpreter (not a version manager's shim script).
     let py3 = PathBuf::from(
         text(
-            &run(Command::new("python3")
-                .args(["-c", "import sys; print(sys.executable)"]))
-            .stdout,
+            &run(Command::new("python3").args(["-c", "import sys; print(sys.executable)"])).stdout,
         )
         .trim(),
     );
@@ -734,12 +732,14 @@ fn the_installer_writes_the_python_that_imports_qi_and_installs_the_tablet_page(
     let py2 = bin.join("python2.7");
     let unit = read(&home.join(".config/systemd/user/sar-adapt-shim.service"));
     assert!(
-        unit.lines().any(|l| l.starts_with(&format!("ExecStart={} ", py2.display()))),
+        unit.lines()
+            .any(|l| l.starts_with(&format!("ExecStart={} ", py2.display()))),
         "the shim unit should start {}:\n{unit}\n{log}",
         py2.display()
     );
     assert!(
-        unit.lines().any(|l| l == format!("Environment=PYTHONPATH={}", qi.display())),
+        unit.lines()
+            .any(|l| l == format!("Environment=PYTHONPATH={}", qi.display())),
         "{unit}"
     );
     let launcher = read(&home.join(".local/opt/sar-adapt/bin/sar-adapt-launch.sh"));
@@ -749,13 +749,44 @@ fn the_installer_writes_the_python_that_imports_qi_and_installs_the_tablet_page(
         "{log}"
     );
     assert!(log.contains("the shim's Python:"), "{log}");
+    // The installed preflight runs the installed shim with that interpreter
+    // (this fake qi has no Session: NAOqi's check fails, and says so).
+    let pre = run(
+        Command::new(home.join(".local/opt/sar-adapt/bin/sar-adapt"))
+            .args(["preflight", "--daemon-wait", "0.2", "--runtime-dir"])
+            .arg(t.join("no-daemon"))
+            .env("HOME", &home)
+            .env("PATH", format!("{}:/usr/bin:/bin", bin.display()))
+            .env_remove("SAR_SHIM_PYTHON")
+            .env_remove("PYTHONPATH"),
+    );
+    let pre_out = text(&pre.stdout);
+    assert_eq!(pre.status.code(), Some(1), "{pre_out}{}", text(&pre.stderr));
+    assert!(
+        pre_out
+            .lines()
+            .any(|l| l.contains(" python ") && l.contains(&py2.display().to_string())),
+        "{pre_out}"
+    );
+    assert!(
+        pre_out
+            .lines()
+            .any(|l| l.contains("FAIL") && l.contains("naoqi")),
+        "{pre_out}"
+    );
     // The installed user units still verify.
     let staged = TempDir::new("verify-pyqi");
     let units = stage_units(&home.join(".config/systemd/user"), staged.path());
     verify(&units, true, &staged);
     // The tablet page, as a NAOqi app, readable by the robot's web server.
     let app = home.join(".local/share/PackageManager/apps/sar-adapt");
-    for f in ["manifest.xml", "html/index.html", "html/sar-qi.js", "html/sar-tablet.js", "html/sar-adapt.css"] {
+    for f in [
+        "manifest.xml",
+        "html/index.html",
+        "html/sar-qi.js",
+        "html/sar-tablet.js",
+        "html/sar-adapt.css",
+    ] {
         assert_eq!(
             read(&app.join(f)),
             read(&root().join("assets/tablet").join(f)),
@@ -763,8 +794,15 @@ fn the_installer_writes_the_python_that_imports_qi_and_installs_the_tablet_page(
         );
     }
     use std::os::unix::fs::PermissionsExt;
-    let mode = fs::metadata(app.join("html/index.html")).unwrap().permissions().mode();
-    assert_eq!(mode & 0o004, 0o004, "index.html not world-readable: {mode:o}");
+    let mode = fs::metadata(app.join("html/index.html"))
+        .unwrap()
+        .permissions()
+        .mode();
+    assert_eq!(
+        mode & 0o004,
+        0o004,
+        "index.html not world-readable: {mode:o}"
+    );
     // No Python imports qi: a loud warning, the unit keeps the shipped one.
     let home2 = t.join("home2");
     fs::create_dir_all(&home2).unwrap();
@@ -780,9 +818,14 @@ fn the_installer_writes_the_python_that_imports_qi_and_installs_the_tablet_page(
         .env_remove("XDG_DATA_HOME")
         .env_remove("XDG_STATE_HOME"));
     let log = text(&out.stdout);
-    assert!(out.status.success() && log.contains("WARNING: no Python here imports NAOqi's qi"), "{log}");
-    assert!(read(&home2.join(".config/systemd/user/sar-adapt-shim.service"))
-        .contains("ExecStart=/usr/bin/python3 "));
+    assert!(
+        out.status.success() && log.contains("WARNING: no Python here imports NAOqi's qi"),
+        "{log}"
+    );
+    assert!(
+        read(&home2.join(".config/systemd/user/sar-adapt-shim.service"))
+            .contains("ExecStart=/usr/bin/python3 ")
+    );
 }
 
 #[test]

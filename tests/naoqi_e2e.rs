@@ -846,7 +846,10 @@ fn whole_game(personality: &str, seed: u64) -> Vec<(i64, i64, i64)> {
             && states[1].0 >= said.last().unwrap().t,
         "Autonomous Life around the session: {states:?}"
     );
-    for (method, arg) in [("setEngagementMode", "FullyEngaged"), ("setTrackingMode", "Head")] {
+    for (method, arg) in [
+        ("setEngagementMode", "FullyEngaged"),
+        ("setTrackingMode", "Head"),
+    ] {
         assert!(
             calls.iter().any(|c| c["service"] == "ALBasicAwareness"
                 && c["method"] == method
@@ -1051,7 +1054,8 @@ fn require_python27(what: &str) -> Option<PathBuf> {
 #[test]
 fn the_shim_runs_under_python_2_7() {
     let py = python();
-    let Some(py2) = require_python27("the shim under Python 2.7 (NAOqi 2.5's, with non-ASCII NAOqi errors)")
+    let Some(py2) =
+        require_python27("the shim under Python 2.7 (NAOqi 2.5's, with non-ASCII NAOqi errors)")
     else {
         return;
     };
@@ -1298,4 +1302,241 @@ fn a_restarted_shim_is_noticed_and_the_game_resumes() {
     );
     r.stop_shim();
     r.stop_fake();
+}
+
+// ---- the robot preflight ----------------------------------------------------------
+
+/// `sar-adapt preflight` against a fake Pepper: (exit code, stdout).
+fn preflight(tmp: &Tmp, url: &str, extra: &[&str]) -> (i32, String) {
+    let out = Command::new(bin())
+        .args(["preflight", "--config"])
+        .arg(tmp.path("config.toml"))
+        .arg("--runtime-dir")
+        .arg(tmp.path("run"))
+        .arg("--python")
+        .arg(python())
+        .arg("--shim")
+        .arg(shim_path())
+        .args(["--qi-url", url, "--daemon-wait", "3"])
+        .args(extra)
+        .env_remove("SAR_SHIM_PYTHON")
+        .stdin(Stdio::null())
+        .output()
+        .unwrap();
+    (
+        out.status.code().unwrap_or(-1),
+        format!(
+            "{}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        ),
+    )
+}
+
+/// The line of one check (`  ok    naoqi  ...`).
+fn check_line<'a>(out: &'a str, check: &str) -> &'a str {
+    out.lines()
+        .find(|l| l.split_whitespace().nth(1) == Some(check))
+        .unwrap_or_else(|| panic!("no {check} line:\n{out}"))
+}
+
+fn fake_for_preflight(tmp: &Tmp, n: u32, extra: &[&str]) -> (Child, String) {
+    let out = tmp.path(&format!("pf-fake{n}.out"));
+    let child = pycmd(&python())
+        .arg(fake_path())
+        .args(["--no-person", "--calls"])
+        .arg(tmp.path(&format!("pf-fake{n}.calls.jsonl")))
+        .args(extra)
+        .stdout(std::fs::File::create(&out).unwrap())
+        .stderr(std::fs::File::create(tmp.path(&format!("pf-fake{n}.log"))).unwrap())
+        .stdin(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut url = String::new();
+    assert!(
+        wait_for(Duration::from_secs(20), || {
+            let text = std::fs::read_to_string(&out).unwrap_or_default();
+            match text.split_once('\n') {
+                Some((first, _)) => {
+                    url = first.trim().to_string();
+                    true
+                }
+                None => false,
+            }
+        }),
+        "fake Pepper printed no URL"
+    );
+    (child, url)
+}
+
+#[test]
+fn the_preflight_says_what_blocks_a_session_on_a_robot_with_things_missing() {
+    python();
+    let tmp = Tmp::new("qpre");
+    std::fs::write(
+        tmp.path("config.toml"),
+        "[session]\nlanguage = \"it\"\nstart = \"caregiver\"\n",
+    )
+    .unwrap();
+    // The tablet page, served as the robot serves its apps.
+    let www = tmp.path("www/apps/sar-adapt");
+    std::fs::create_dir_all(&www).unwrap();
+    for f in ["index.html", "sar-qi.js", "sar-tablet.js", "sar-adapt.css"] {
+        std::fs::copy(repo().join("assets/tablet/html").join(f), www.join(f)).unwrap();
+    }
+    let mut server = pycmd(&python())
+        .args([
+            "-u",
+            "-m",
+            "http.server",
+            "0",
+            "--bind",
+            "127.0.0.1",
+            "--directory",
+        ])
+        .arg(tmp.path("www"))
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .stdin(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    let _ = std::io::BufRead::read_line(
+        &mut std::io::BufReader::new(server.stdout.take().unwrap()),
+        &mut line,
+    );
+    let port: u16 = line
+        .split("port ")
+        .nth(1)
+        .and_then(|r| r.split_whitespace().next())
+        .and_then(|p| p.parse().ok())
+        .unwrap_or_else(|| panic!("http.server: {line:?}"));
+    let page = format!("http://127.0.0.1:{port}/apps/sar-adapt/index.html");
+    let mut daemon = Command::new(bin())
+        .args(["run", "--config"])
+        .arg(tmp.path("config.toml"))
+        .arg("--runtime-dir")
+        .arg(tmp.path("run"))
+        .arg("--state-dir")
+        .arg(tmp.path("state"))
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(tmp.path("daemon.log")).unwrap())
+        .stdin(Stdio::null())
+        .spawn()
+        .unwrap();
+    assert!(wait_for(Duration::from_secs(10), || tmp
+        .path("run/events.sock")
+        .exists()));
+
+    // A complete robot (NAOqi 2.9's login path, too): every check passes.
+    std::fs::write(tmp.path("password"), "secret\n").unwrap();
+    let (mut fake, url) = fake_for_preflight(&tmp, 1, &["--tablet"]);
+    let (code, out) = preflight(
+        &tmp,
+        &url,
+        &[
+            "--tablet-url",
+            &page,
+            "--user",
+            "nao",
+            "--password-file",
+            tmp.path("password").to_str().unwrap(),
+        ],
+    );
+    let _ = fake.kill();
+    let _ = fake.wait();
+    assert_eq!(code, 0, "{out}");
+    for (check, want) in [
+        ("python", "Python 3."),
+        ("msgpack", "msgpack 1."),
+        ("pyzmq", "pyzmq 27."),
+        ("naoqi", "NAOqi 2.5.10.7"),
+        ("tts_languages", "Italian"),
+        ("asr_languages", "English"),
+        ("extractors", "ALFaceDetection"),
+        ("tablet", "is served"),
+        ("autonomous_life", "state solitary"),
+        ("daemon_events", "accepts"),
+        ("daemon_commands", "sends the daemon's"),
+    ] {
+        let l = check_line(&out, check);
+        assert!(
+            l.trim_start().starts_with("ok") && l.contains(want),
+            "{l}\n{out}"
+        );
+    }
+    let n: usize = ["extrovert", "introvert"]
+        .iter()
+        .flat_map(|p| Personality::load(p).all_animations())
+        .collect::<BTreeSet<_>>()
+        .len();
+    assert!(
+        check_line(&out, "animations").contains(&format!("all {n} animations")),
+        "{out}"
+    );
+    let calls = read_lines(&tmp.path("pf-fake1.calls.jsonl"));
+    assert_eq!(
+        calls
+            .iter()
+            .filter(|c| c["method"] == "isBehaviorInstalled")
+            .count(),
+        n,
+        "every animation of both personalities asked once"
+    );
+
+    // A robot without Italian, without gaze analysis, without one animation
+    // and without a tablet, and no daemon: the blocking ones FAIL with a
+    // fix, the others WARN, and the exit code says a session cannot run.
+    let _ = daemon.kill();
+    let _ = daemon.wait();
+    let (mut fake, url) = fake_for_preflight(
+        &tmp,
+        2,
+        &[
+            "--languages",
+            "English,French",
+            "--without",
+            "ALGazeAnalysis",
+            "--uninstall",
+            "animations/Stand/Gestures/Hey_1",
+        ],
+    );
+    let (code, out) = preflight(&tmp, &url, &["--tablet-url", &page]);
+    let _ = fake.kill();
+    let _ = fake.wait();
+    assert_eq!(code, 1, "{out}");
+    for check in [
+        "tts_languages",
+        "asr_languages",
+        "extractors",
+        "daemon_events",
+        "daemon_commands",
+    ] {
+        let l = check_line(&out, check);
+        assert!(
+            l.trim_start().starts_with("FAIL") && l.contains("-> fix: "),
+            "{l}\n{out}"
+        );
+    }
+    assert!(check_line(&out, "tts_languages").contains("missing Italian"));
+    assert!(check_line(&out, "extractors").contains("ALGazeAnalysis"));
+    for check in ["animations", "tablet"] {
+        assert!(
+            check_line(&out, check).trim_start().starts_with("WARN"),
+            "{out}"
+        );
+    }
+    assert!(check_line(&out, "animations").contains("animations/Stand/Gestures/Hey_1"));
+    assert!(check_line(&out, "naoqi").trim_start().starts_with("ok"));
+
+    // NAOqi not there at all.
+    let (code, out) = preflight(&tmp, "tcp://127.0.0.1:9", &[]);
+    assert_eq!(code, 1, "{out}");
+    let l = check_line(&out, "naoqi");
+    assert!(
+        l.trim_start().starts_with("FAIL") && l.contains("-> fix: "),
+        "{l}"
+    );
+    let _ = server.kill();
+    let _ = server.wait();
 }

@@ -580,7 +580,13 @@ fn field_value(rng: &mut Rng, kind: Kind) -> (Value, Verdict) {
                 match rng.below(3) {
                     0 => (Value::Nil, Valid),
                     1 => (Value::from("x".repeat(wire::MAX_CODE_BYTES)), Valid),
-                    _ => (s(pick(rng, &["naoqi_down", "grammar", "unsupported", "failed"])), Valid),
+                    _ => (
+                        s(pick(
+                            rng,
+                            &["naoqi_down", "grammar", "unsupported", "failed"],
+                        )),
+                        Valid,
+                    ),
                 }
             } else {
                 match rng.below(2) {

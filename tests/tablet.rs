@@ -58,7 +58,15 @@ impl Drop for Server {
 fn serve(root: &Path) -> Server {
     let py = std::env::var("SAR_PYTHON").unwrap_or_else(|_| "python3".into());
     let mut child = Command::new(py)
-        .args(["-u", "-m", "http.server", "0", "--bind", "127.0.0.1", "--directory"])
+        .args([
+            "-u",
+            "-m",
+            "http.server",
+            "0",
+            "--bind",
+            "127.0.0.1",
+            "--directory",
+        ])
         .arg(root)
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
@@ -132,7 +140,10 @@ fn the_tablet_page_shows_the_question_and_its_options() {
     let Some(browser) = chromium() else { return };
     let tmp = Tmp::new("tablet");
     let root = tmp.path("www");
-    copy_dir(&repo().join("assets/tablet/html"), &root.join("apps/sar-adapt"));
+    copy_dir(
+        &repo().join("assets/tablet/html"),
+        &root.join("apps/sar-adapt"),
+    );
     std::fs::create_dir_all(root.join("libs/qi/2")).unwrap();
     std::fs::copy(
         repo().join("tests/tablet/qi-stub.js"),
@@ -141,7 +152,8 @@ fn the_tablet_page_shows_the_question_and_its_options() {
     .unwrap();
     let server = serve(&root);
     let question = r#"{"image": null, "options": ["100 grammi", "250 grammi", "più di mezzo chilo"], "text": "Quanti grammi di zucchero servono?"}"#;
-    let title = r#"{"image": null, "options": ["uova: 4", "zucchero: 100 grammi"], "text": "Tiramisù"}"#;
+    let title =
+        r#"{"image": null, "options": ["uova: 4", "zucchero: 100 grammi"], "text": "Tiramisù"}"#;
 
     // A question raised while the page is up: its text and every option, in order.
     let dom = render(
@@ -157,8 +169,7 @@ fn the_tablet_page_shows_the_question_and_its_options() {
     );
     let options = between(&dom, "<ol id=\"options\">", "</ol>");
     assert_eq!(
-        options,
-        "<li>100 grammi</li><li>250 grammi</li><li>più di mezzo chilo</li>",
+        options, "<li>100 grammi</li><li>250 grammi</li><li>più di mezzo chilo</li>",
         "{dom}"
     );
     let calls = between(&dom, "<pre id=\"qi-calls\">", "</pre>");

@@ -1717,6 +1717,13 @@ def parse_args(argv):
     p.add_argument("--tablet-url", default=env("SAR_SHIM_TABLET_URL") or DEFAULT_TABLET_URL,
                    help="the project's tablet page, shown with ALTabletService.showWebview "
                         "[SAR_SHIM_TABLET_URL] (default %(default)s)")
+    p.add_argument("--preflight", action="store_true",
+                   help="check whether this robot can run a session and exit (one JSON line per check on "
+                        "stdout; `sar-adapt preflight` runs it)")
+    p.add_argument("--preflight-animation", action="append", default=[], metavar="PATH",
+                   help="with --preflight: an animation to check (repeatable)")
+    p.add_argument("--preflight-language", action="append", default=[], metavar="LANGUAGE",
+                   help="with --preflight: a language a session needs (repeatable; default Italian and English)")
     p.add_argument("--version", action="version", version="sar_shim " + VERSION)
     opts = p.parse_args(argv)
     if not (0.5 <= opts.poll_hz <= 100):
@@ -1737,6 +1744,213 @@ def parse_args(argv):
     return opts
 
 
+# ---- preflight ------------------------------------------------------------------
+
+PIP_HINT = ("NAOqi 2.5 (Python 2.7): pip install --user pyzmq==19.0.2 msgpack==0.6.2; "
+            "Python 3: pip install --user pyzmq msgpack")
+REQUIRED_SERVICES = ["ALMemory", "ALTextToSpeech", "ALAnimationPlayer", "ALSpeechRecognition"]
+LANGUAGES = ["Italian", "English"]
+
+
+class Preflight(object):
+    """`--preflight`: whether this robot can run a session, one JSON line per
+    check on stdout ({"check", "status": ok|warn|fail, "detail", "fix"}),
+    which `sar-adapt preflight` prints. A `fail` blocks a session."""
+
+    def __init__(self, opts):
+        self.opts = opts
+        self.failed = 0
+
+    def out(self, check, status, detail, fix=u""):
+        if status == "fail":
+            self.failed += 1
+        line = json.dumps({"check": check, "status": status, "detail": to_text(detail), "fix": to_text(fix)},
+                          sort_keys=True)
+        sys.stdout.write(line + "\n")
+        sys.stdout.flush()
+
+    def run(self):
+        import platform
+        self.out("python", "ok", u"Python %s (%s)" % (platform.python_version(), sys.executable))
+        if msgpack is None:
+            self.out("msgpack", "fail", u"msgpack is not importable", PIP_HINT)
+        else:
+            v = getattr(msgpack, "version", None)
+            self.out("msgpack", "ok", u"msgpack %s" % (".".join(str(x) for x in v) if v else "(unknown version)"))
+        if zmq is None:
+            self.out("pyzmq", "fail", u"pyzmq is not importable", PIP_HINT)
+        else:
+            self.out("pyzmq", "ok", u"pyzmq %s (libzmq %s)" % (zmq.__version__, zmq.zmq_version()))
+        if qi is None:
+            self.out("qi", "fail", u"NAOqi's qi module is not importable by %s" % sys.executable,
+                     u"run it with NAOqi's Python: on NAOqi 2.5 Python 2.7 with "
+                     u"PYTHONPATH=/opt/aldebaran/lib/python2.7/site-packages (install.sh finds it); "
+                     u"elsewhere pip install qi")
+            self.out("naoqi", "fail", u"not tried: no qi module", u"see the qi check")
+            return 1
+        session = self.connect()
+        if session is None:
+            return 1
+        try:
+            self.checks(session)
+        finally:
+            try:
+                session.close()
+            except Exception:
+                pass
+        return 1 if self.failed else 0
+
+    def connect(self):
+        opts = self.opts
+        result = {}
+
+        def attempt():
+            try:
+                s = qi.Session()
+                if opts.user:
+                    s.setClientAuthenticatorFactory(
+                        AuthenticatorFactory(to_native(opts.user), to_native(opts.password or "")))
+                s.connect(to_native(opts.qi_url))
+                result["session"] = s
+            except Exception as e:
+                result["error"] = qi_error_text(e)
+
+        t = threading.Thread(target=attempt)
+        t.daemon = True
+        t.start()
+        t.join(15.0)
+        fix = (u"is NAOqi running (`nao status`)? NAOqi 2.5 listens on tcp://127.0.0.1:9559; NAOqi 2.9 "
+               u"wants --qi-url tcps://127.0.0.1:9503 --user nao --password-file FILE")
+        if "session" not in result:
+            self.out("naoqi", "fail", u"cannot connect to NAOqi at %s: %s" % (
+                opts.qi_url, result.get("error", u"no answer within 15 s")), fix)
+            return None
+        s = result["session"]
+        version = u"(unknown version)"
+        try:
+            version = to_text(s.service(to_native("ALSystem")).systemVersion())
+        except Exception:
+            pass
+        self.out("naoqi", "ok", u"NAOqi %s at %s%s" % (version, opts.qi_url,
+                                                      u" as %s" % opts.user if opts.user else u""))
+        return s
+
+    def checks(self, session):
+        opts = self.opts
+
+        def service(name):
+            try:
+                return session.service(to_native(name))
+            except Exception:
+                return None
+
+        missing = [n for n in REQUIRED_SERVICES if service(n) is None]
+        if missing:
+            self.out("services", "fail", u"missing: %s" % u", ".join(missing),
+                     u"NAOqi is not fully started (wait, or `nao restart`)")
+        else:
+            self.out("services", "ok", u"%s" % u", ".join(REQUIRED_SERVICES))
+        need = set(opts.preflight_language or LANGUAGES)
+        for check, name in (("tts_languages", "ALTextToSpeech"), ("asr_languages", "ALSpeechRecognition")):
+            svc = service(name)
+            if svc is None:
+                self.out(check, "fail", u"no %s" % name, u"see the services check")
+                continue
+            try:
+                have = [to_text(x) for x in svc.getAvailableLanguages()]
+            except Exception as e:
+                self.out(check, "fail", u"%s.getAvailableLanguages: %s" % (name, qi_error_text(e)), u"")
+                continue
+            absent = [l for l in LANGUAGES if l not in have]
+            blocking = [l for l in absent if l in need]
+            detail = u"%s installed: %s" % (name, u", ".join(have) or u"none")
+            if blocking:
+                self.out(check, "fail", u"%s; missing %s (the session's)" % (detail, u", ".join(blocking)),
+                         u"install the %s language pack for NAOqi (Choregraphe or the robot's web page)"
+                         % u", ".join(blocking))
+            elif absent:
+                self.out(check, "warn", u"%s; missing %s" % (detail, u", ".join(absent)),
+                         u"needed only for sessions in %s" % u", ".join(absent))
+            else:
+                self.out(check, "ok", detail)
+        absent = [e for e in EXTRACTORS if service(e) is None]
+        if absent:
+            self.out("extractors", "fail", u"missing: %s (gaze, smile and presence need them)" % u", ".join(absent),
+                     u"these ship with NAOqi: check the robot's NAOqi installation")
+        else:
+            self.out("extractors", "ok", u", ".join(EXTRACTORS))
+        paths = opts.preflight_animation or []
+        bm = service("ALBehaviorManager")
+        if bm is None:
+            self.out("animations", "warn", u"no ALBehaviorManager: %d animations not checked" % len(paths),
+                     u"the daemon will send them unchecked")
+        elif paths:
+            gone = []
+            for p in paths:
+                try:
+                    if not bm.isBehaviorInstalled(to_native(p)):
+                        gone.append(p)
+                except Exception:
+                    gone.append(p)
+            if gone:
+                self.out("animations", "warn", u"%d of %d animations of both personalities are not installed: %s"
+                         % (len(gone), len(paths), u", ".join(gone)),
+                         u"a fallback gesture runs instead; to have them, install Pepper's standard "
+                         u"animation library or change the personality files")
+            else:
+                self.out("animations", "ok", u"all %d animations of both personalities installed" % len(paths))
+        else:
+            self.out("animations", "warn", u"no animation paths given", u"sar-adapt preflight passes them")
+        tablet = service("ALTabletService")
+        if tablet is None:
+            self.out("tablet", "warn", u"no ALTabletService: sessions run without the tablet",
+                     u"NAOqi 2.5 Pepper: check the tablet is on and connected")
+        else:
+            self.tablet_page()
+        life = service("ALAutonomousLife")
+        if life is None:
+            self.out("autonomous_life", "ok", u"no ALAutonomousLife on this robot")
+        else:
+            try:
+                state = to_text(life.getState())
+            except Exception as e:
+                state = u"unknown (%s)" % qi_error_text(e)
+            if opts.autonomous_life == "disabled":
+                self.out("autonomous_life", "ok", u"state %s; the shim disables it for each session and gives "
+                         u"it back after" % state)
+            elif state in (u"solitary", u"interactive"):
+                self.out("autonomous_life", "warn", u"state %s and --autonomous-life leave: its ALDialog holds "
+                         u"the recogniser and its launchpad may start activities during a session" % state,
+                         u"use --autonomous-life disabled (the default)")
+            else:
+                self.out("autonomous_life", "ok", u"state %s (left as it is)" % state)
+        if service("ALBasicAwareness") is None or service("ALMotion") is None:
+            self.out("awareness", "warn", u"no ALBasicAwareness or ALMotion: the head will not follow the person",
+                     u"check the robot's NAOqi installation")
+        else:
+            self.out("awareness", "ok", u"ALBasicAwareness and ALMotion present")
+
+    def tablet_page(self):
+        url = self.opts.tablet_url
+        try:
+            try:
+                from urllib.request import urlopen  # novm (Python 3)
+            except ImportError:
+                from urllib2 import urlopen  # novm (Python 2)
+            body = urlopen(url, timeout=5).read()
+            ok = b"sar-tablet.js" in body
+        except Exception as e:
+            self.out("tablet", "warn", u"the tablet page %s does not load: %s" % (url, to_text(e)),
+                     u"install.sh puts it in ~nao/.local/share/PackageManager/apps/sar-adapt/ (served at "
+                     u"http://198.18.0.1/apps/sar-adapt/); or give --tablet-url")
+            return
+        if ok:
+            self.out("tablet", "ok", u"ALTabletService; the page %s is served" % url)
+        else:
+            self.out("tablet", "warn", u"%s answers but is not the sar-adapt page" % url,
+                     u"reinstall the bundle (install.sh) or fix --tablet-url")
+
+
 def main(argv=None):
     opts = parse_args(sys.argv[1:] if argv is None else argv)
     logging.basicConfig(
@@ -1744,6 +1958,8 @@ def main(argv=None):
         format="%(asctime)s %(levelname)s sar_shim: %(message)s",
         stream=sys.stderr,
     )
+    if opts.preflight:
+        return Preflight(opts).run()
     missing = [name for name, mod in (("msgpack", msgpack), ("zmq (pyzmq)", zmq)) if mod is None]
     if missing:
         log.error("missing Python modules: %s; install them with `pip install --user` "

@@ -11,6 +11,7 @@ mod bench_daemon;
 mod demo;
 mod eval;
 mod inspect;
+mod preflight;
 mod report;
 mod run;
 mod sim;
@@ -74,6 +75,8 @@ pub enum Command {
     Report(report::Args),
     /// Run a simulated Pepper (stand-in for the NAOqi shim) with a simulated user.
     Sim(sim::Args),
+    /// Check, on the robot, whether it can run a session (NAOqi, languages, animations, tablet, daemon).
+    Preflight(preflight::Args),
 }
 
 /// Parses the arguments, runs the subcommand and returns the exit code.
@@ -94,6 +97,7 @@ pub fn main() -> i32 {
         Command::Demo(a) => demo::run(a),
         Command::Report(a) => report::run(a),
         Command::Sim(a) => sim::run(a),
+        Command::Preflight(a) => preflight::run(a),
     };
     match result {
         Ok(()) => 0,

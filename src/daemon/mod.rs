@@ -206,6 +206,36 @@ fn load_assets(cfg: &Config) -> Result<Assets, String> {
     })
 }
 
+/// The daemon's (events, commands) endpoints for `cfg`: as configured, or
+/// ipc sockets in its runtime directory.
+pub fn endpoints(cfg: &Config) -> Result<(Endpoint, Endpoint), String> {
+    let runtime = config::runtime_dir(&cfg.daemon);
+    let pick = |set: &str, name: &str| {
+        if set.is_empty() {
+            config::default_endpoint(&runtime, name)
+        } else {
+            set.to_string()
+        }
+    };
+    let ev = Endpoint::parse(
+        &pick(&cfg.endpoints.events, "events"),
+        cfg.endpoints.allow_remote,
+    )
+    .map_err(|e| format!("endpoints.events: {e}"))?;
+    let cmd = Endpoint::parse(
+        &pick(&cfg.endpoints.commands, "commands"),
+        cfg.endpoints.allow_remote,
+    )
+    .map_err(|e| format!("endpoints.commands: {e}"))?;
+    Ok((ev, cmd))
+}
+
+/// Every animation path of both personalities the daemon would load with
+/// `cfg` (what it asks the shim to check after every hello).
+pub fn animation_paths(cfg: &Config) -> Result<Vec<String>, String> {
+    Ok(load_assets(cfg)?.animation_paths())
+}
+
 fn secs(s: f64, scale: f64) -> Duration {
     Duration::from_secs_f64((s / scale).max(0.0))
 }
@@ -305,20 +335,7 @@ async fn main_loop(cfg: Config, opts: RunOptions) -> Result<RunSummary, String> 
     if let Err(e) = crate::fsutil::private_dir(&state) {
         error!("cannot prepare state directory {}: {e} (sessions will run; records may not be written)", state.display());
     }
-    let ev = if cfg.endpoints.events.is_empty() {
-        config::default_endpoint(&runtime, "events")
-    } else {
-        cfg.endpoints.events.clone()
-    };
-    let cmd = if cfg.endpoints.commands.is_empty() {
-        config::default_endpoint(&runtime, "commands")
-    } else {
-        cfg.endpoints.commands.clone()
-    };
-    let ev = Endpoint::parse(&ev, cfg.endpoints.allow_remote)
-        .map_err(|e| format!("endpoints.events: {e}"))?;
-    let cmd = Endpoint::parse(&cmd, cfg.endpoints.allow_remote)
-        .map_err(|e| format!("endpoints.commands: {e}"))?;
+    let (ev, cmd) = endpoints(&cfg)?;
     for e in [&ev, &cmd] {
         if e.is_remote() {
             warn!("endpoint {} accepts remote peers (endpoints.allow_remote = true): anyone who can reach it can drive the robot", e.zmq());

@@ -86,6 +86,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import person as person_mod  # noqa: E402
 
 SAY_MS_PER_CHAR = 65.0
+# The languages installed (--languages takes some away).
 LANGUAGES = ["Italian", "English", "French", "German", "Spanish", "Japanese"]
 TAG = re.compile(r"\\([a-z]+)=([0-9]+)\\")
 
@@ -277,6 +278,10 @@ class ALTextToSpeech:
 
     def getLanguage(self):
         return self._language
+
+    def getAvailableLanguages(self):
+        self._log.record("ALTextToSpeech", "getAvailableLanguages", [])
+        return list(LANGUAGES)
 
 
 @qi.multiThreaded()
@@ -629,6 +634,10 @@ def main():
                    help="every N-th setVocabulary leaves the recogniser's grammar stuck (0: never)")
     p.add_argument("--grammar-stuck", action="store_true",
                    help="a stuck grammar stays stuck even after a language switch")
+    p.add_argument("--languages", default=",".join(LANGUAGES),
+                   help="the TTS and recogniser languages installed, comma-separated")
+    p.add_argument("--without", action="append", default=[], metavar="SERVICE",
+                   help="a service this robot lacks (repeatable)")
     p.add_argument("--life", default="solitary", choices=["solitary", "disabled", "interactive"],
                    help="Autonomous Life's state at start (default solitary, a woken Pepper)")
     p.add_argument("--stale-subscription", default=None, metavar="NAME",
@@ -637,6 +646,7 @@ def main():
     if not (0.01 <= opts.time_scale <= 1000):
         p.error("--time-scale must be between 0.01 and 1000")
 
+    LANGUAGES[:] = [l for l in opts.languages.split(",") if l]
     log = CallLog(opts.calls)
     installed = set(read_behaviors(opts.behaviors)) - set(opts.uninstall)
     world = World()
@@ -667,7 +677,8 @@ def main():
     if opts.tablet:
         services.append(("ALTabletService", ALTabletService(log)))
     for name, obj in services:
-        session.registerService(name, obj)
+        if name not in opts.without:
+            session.registerService(name, obj)
     url = [e for e in session.endpoints() if e.startswith("tcp://")][0]
     log.note("listening", url=url, pid=os.getpid())
     _stdout.write(url + "\n")

@@ -98,6 +98,7 @@ def main():
                                       "setLanguage", "setVocabulary", "isBehaviorInstalled")),
               [c for c in calls if any(t == "unicode" for t in flat(c["types"]))][:3])
         bad_subscribe(daemon, opts, env, d)
+        preflight(opts, env, d)
     finally:
         if shim.poll() is None:
             shim.kill()
@@ -105,6 +106,23 @@ def main():
         daemon.close()
     print("%d passed, %d failed" % (len(passed), len(failed)))
     return 1 if failed else 0
+
+
+def preflight(opts, env, d):
+    """--preflight under Python 2.7: one JSON line per check."""
+    out = subprocess.check_output([opts.python2, SHIM, "--preflight", "--qi-url", "tcp://stub:9559",
+                                   "--preflight-animation", "animations/Stand/Gestures/Hey_1",
+                                   "--preflight-animation", "animations/Stand/Gestures/Gone_1"],
+                                  env=dict(env, STUB_QI_LOG=os.path.join(d, "stub_qi3.jsonl")),
+                                  stderr=open(os.path.join(d, "preflight.log"), "w"))
+    lines = [json.loads(l) for l in out.decode("utf-8").splitlines() if l.strip()]
+    by = dict((l["check"], l) for l in lines)
+    check("py2.7: --preflight prints its checks as JSON lines",
+          by.get("python", {}).get("detail", "").startswith("Python 2.7")
+          and by.get("naoqi", {}).get("status") == "ok" and "py2 stub" in by["naoqi"]["detail"]
+          and by.get("tts_languages", {}).get("status") == "ok"
+          and by.get("animations", {}).get("status") == "warn" and "Gone_1" in by["animations"]["detail"],
+          lines)
 
 
 def bad_subscribe(daemon, opts, env, d):

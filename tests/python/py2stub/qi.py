@@ -266,6 +266,9 @@ class _ALMemory(object):
 
 
 class _ALTextToSpeech(object):
+    def getAvailableLanguages(self):
+        return ["Italian", "English"]
+
     def setLanguage(self, language):
         if language not in ("Italian", "English"):
             raise RuntimeError("ALTextToSpeech::setLanguage: language %s is not installed" % language)
@@ -293,6 +296,9 @@ class _ALSpeechRecognition(object):
     def __init__(self):
         self.subscribers = set()
         self.paused = False
+
+    def getAvailableLanguages(self):
+        return ["Italian", "English"]
 
     def subscribe(self, name):
         self.subscribers.add(name)
