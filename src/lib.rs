@@ -29,13 +29,15 @@
 //! - [`recipe`], [`answer`], [`personality`]: the quiz content
 //!   (`assets/recipes/`), understanding spoken answers (number words, yes
 //!   and no), and rendering an action as a personality's words, voice and
-//!   animation (`assets/personalities/`).
-//! - [`game`]: one session as a state machine: greeting, instructions, the
-//!   8 questions in five stages, feedback chosen by the greedy policy,
-//!   pauses when the robot is lost, goodbye; its output is commands and
-//!   [`session`] records.
-//! - [`wire`]: the daemon-shim protocol (MessagePack maps) and its bounded
-//!   decoder.
+//!   animation (`assets/personalities/`), less the animations the robot
+//!   lacks (a fallback gesture instead).
+//! - [`game`]: one session as a state machine: the robot taken over and
+//!   the language set (again after each resume), greeting, instructions,
+//!   the 8 questions in five stages, feedback chosen by the greedy policy,
+//!   pauses when the robot is lost, goodbye, the robot given back; its
+//!   output is commands and [`session`] records.
+//! - [`wire`]: the daemon-shim protocol 2 (MessagePack maps, reply codes)
+//!   and its bounded decoder.
 //!
 //! Shell (sockets, timers, files, signals):
 //! - [`daemon`]: `sar-adapt run`, the on-robot loop: [`daemon::gate`] (the
@@ -43,7 +45,8 @@
 //!   (the sockets and bounded queues), [`daemon::qwatch`] (Q-tables copied
 //!   in), [`daemon::records`] (the session-file writer thread),
 //!   [`daemon::notify`] (systemd), [`daemon::stats`] (measured rate and
-//!   jitter).
+//!   jitter); after every shim hello it asks which animations the robot
+//!   has (`check_animations`).
 //! - [`sim`]: a simulated Pepper (a stand-in for the NAOqi shim on the same
 //!   protocol) with a simulated user; it drives the same core.
 //! - [`config`]: the daemon's config over compiled-in defaults
@@ -53,10 +56,13 @@
 //! - [`fsutil`]: atomic writes and private files.
 //! - [`svg`]: the SVG charts (convergence plots, session reports).
 //! - [`cli`]: the `sar-adapt` subcommands (`train`, `inspect`, `eval`,
-//!   `bench`, `run`, `sim`, `demo`, `report`).
+//!   `bench`, `run`, `sim`, `demo`, `report`, `preflight`: on the robot,
+//!   the shim's `--preflight` checks plus the daemon's sockets).
 //!
 //! The NAOqi shim is Python (`assets/shim/sar_shim.py`): it runs beside
-//! NAOqi on the robot and speaks [`wire`] to the daemon.
+//! NAOqi on the robot and speaks [`wire`] to the daemon; it owns the robot
+//! for each session (Autonomous Life, basic awareness). The tablet page
+//! (`assets/tablet/`) is a NAOqi app fed through ALMemory.
 //!
 //! Data flow, offline: user model + engagement + reward -> [`env::Env`] ->
 //! [`train::train`] -> [`qtable::QTable`] file -> [`policy::Policy`] ->

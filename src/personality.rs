@@ -1265,10 +1265,11 @@ mod tests {
     #[test]
     fn the_fallback_gesture_is_a_tag_or_a_path() {
         let text = shipped_text(Personality::Introvert);
+        assert!(text.contains("fallback = \"explain\"\n"));
         let with = |fb: &str| {
             text.replace(
-                "[stage_gestures]\n",
-                &format!("[stage_gestures]\nfallback = \"{fb}\"\n"),
+                "fallback = \"explain\"\n",
+                &format!("fallback = \"{fb}\"\n"),
             )
         };
         let e = load_error(with("Explain Me!"));
