@@ -12,7 +12,7 @@
 
 mod common;
 
-use common::{bin, read_json, repo, signal, wait_exit, wait_for, Tmp};
+use common::{bin, first_line, read_json, repo, signal, wait_exit, wait_for, Tmp, WebServer};
 use serde_json::Value;
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
@@ -319,22 +319,12 @@ impl Robot {
             .spawn()
             .unwrap();
         self.fake = Some(child);
-        let mut url = String::new();
-        let up = wait_for(Duration::from_secs(20), || {
-            let text = std::fs::read_to_string(&out).unwrap_or_default();
-            match text.split_once('\n') {
-                Some((first, _)) => {
-                    url = first.trim().to_string();
-                    true
-                }
-                None => false,
-            }
+        let url = first_line(&out, Duration::from_secs(20)).unwrap_or_else(|| {
+            panic!(
+                "fake Pepper {n} printed no URL: {}",
+                self.read(&format!("fake{n}.log"))
+            )
         });
-        assert!(
-            up,
-            "fake Pepper {n} printed no URL: {}",
-            self.read(&format!("fake{n}.log"))
-        );
         assert!(
             url.starts_with("tcp://127.0.0.1:"),
             "fake Pepper URL {url:?}"
@@ -1352,20 +1342,7 @@ fn fake_for_preflight(tmp: &Tmp, n: u32, extra: &[&str]) -> (Child, String) {
         .stdin(Stdio::null())
         .spawn()
         .unwrap();
-    let mut url = String::new();
-    assert!(
-        wait_for(Duration::from_secs(20), || {
-            let text = std::fs::read_to_string(&out).unwrap_or_default();
-            match text.split_once('\n') {
-                Some((first, _)) => {
-                    url = first.trim().to_string();
-                    true
-                }
-                None => false,
-            }
-        }),
-        "fake Pepper printed no URL"
-    );
+    let url = first_line(&out, Duration::from_secs(20)).expect("fake Pepper printed no URL");
     (child, url)
 }
 
@@ -1384,33 +1361,8 @@ fn the_preflight_says_what_blocks_a_session_on_a_robot_with_things_missing() {
     for f in ["index.html", "sar-qi.js", "sar-tablet.js", "sar-adapt.css"] {
         std::fs::copy(repo().join("assets/tablet/html").join(f), www.join(f)).unwrap();
     }
-    let mut server = pycmd(&python())
-        .args([
-            "-u",
-            "-m",
-            "http.server",
-            "0",
-            "--bind",
-            "127.0.0.1",
-            "--directory",
-        ])
-        .arg(tmp.path("www"))
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .stdin(Stdio::null())
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    let _ = std::io::BufRead::read_line(
-        &mut std::io::BufReader::new(server.stdout.take().unwrap()),
-        &mut line,
-    );
-    let port: u16 = line
-        .split("port ")
-        .nth(1)
-        .and_then(|r| r.split_whitespace().next())
-        .and_then(|p| p.parse().ok())
-        .unwrap_or_else(|| panic!("http.server: {line:?}"));
+    let server = WebServer::start(&python(), &tmp.path("www"));
+    let port = server.port;
     let page = format!("http://127.0.0.1:{port}/apps/sar-adapt/index.html");
     let mut daemon = Command::new(bin())
         .args(["run", "--config"])
@@ -1537,6 +1489,5 @@ fn the_preflight_says_what_blocks_a_session_on_a_robot_with_things_missing() {
         l.trim_start().starts_with("FAIL") && l.contains("-> fix: "),
         "{l}"
     );
-    let _ = server.kill();
-    let _ = server.wait();
+    drop(server);
 }

@@ -8,10 +8,9 @@
 
 mod common;
 
-use common::{repo, Tmp};
-use std::io::{BufRead, BufReader};
+use common::{repo, Tmp, WebServer};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 
 fn chromium() -> Option<PathBuf> {
     let found = ["chromium", "chromium-browser", "google-chrome"]
@@ -43,46 +42,6 @@ fn copy_dir(from: &Path, to: &Path) {
             std::fs::copy(&p, to.join(e.file_name())).unwrap();
         }
     }
-}
-
-/// A web server for `root` on a free loopback port; kills it on drop.
-struct Server(Child, u16);
-
-impl Drop for Server {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn serve(root: &Path) -> Server {
-    let py = std::env::var("SAR_PYTHON").unwrap_or_else(|_| "python3".into());
-    let mut child = Command::new(py)
-        .args([
-            "-u",
-            "-m",
-            "http.server",
-            "0",
-            "--bind",
-            "127.0.0.1",
-            "--directory",
-        ])
-        .arg(root)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .stdin(Stdio::null())
-        .spawn()
-        .expect("python3 -m http.server");
-    let mut line = String::new();
-    let _ = BufReader::new(child.stdout.take().unwrap()).read_line(&mut line);
-    // "Serving HTTP on 127.0.0.1 port 41234 (http://127.0.0.1:41234/) ..."
-    let port = line
-        .split("port ")
-        .nth(1)
-        .and_then(|r| r.split_whitespace().next())
-        .and_then(|p| p.parse().ok())
-        .unwrap_or_else(|| panic!("no port in {line:?}"));
-    Server(child, port)
 }
 
 fn enc(s: &str) -> String {
@@ -150,7 +109,8 @@ fn the_tablet_page_shows_the_question_and_its_options() {
         root.join("libs/qi/2/qi.js"),
     )
     .unwrap();
-    let server = serve(&root);
+    let py = PathBuf::from(std::env::var("SAR_PYTHON").unwrap_or_else(|_| "python3".into()));
+    let server = WebServer::start(&py, &root);
     let question = r#"{"image": null, "options": ["100 grammi", "250 grammi", "più di mezzo chilo"], "text": "Quanti grammi di zucchero servono?"}"#;
     let title =
         r#"{"image": null, "options": ["uova: 4", "zucchero: 100 grammi"], "text": "Tiramisù"}"#;
@@ -159,7 +119,7 @@ fn the_tablet_page_shows_the_question_and_its_options() {
     let dom = render(
         &browser,
         &tmp,
-        server.1,
+        server.port,
         &format!("now={}&then={}", enc(title), enc(question)),
     );
     assert_eq!(
@@ -180,7 +140,7 @@ fn the_tablet_page_shows_the_question_and_its_options() {
     assert!(dom.contains("id=\"status\" class=\"online\""), "{dom}");
 
     // A page loaded after the value was raised shows it (ALMemory keeps it).
-    let dom = render(&browser, &tmp, server.1, &format!("now={}", enc(title)));
+    let dom = render(&browser, &tmp, server.port, &format!("now={}", enc(title)));
     assert_eq!(between(&dom, "<h1 id=\"text\">", "</h1>"), "Tiramisù");
     assert_eq!(
         between(&dom, "<ol id=\"options\">", "</ol>"),
@@ -191,7 +151,7 @@ fn the_tablet_page_shows_the_question_and_its_options() {
     let dom = render(
         &browser,
         &tmp,
-        server.1,
+        server.port,
         &format!("now={}&then=not%20json", enc(question)),
     );
     assert_eq!(
@@ -203,7 +163,7 @@ fn the_tablet_page_shows_the_question_and_its_options() {
     let dom = render(
         &browser,
         &tmp,
-        server.1,
+        server.port,
         &format!("now={}&then={}", enc(question), enc("{}")),
     );
     assert_eq!(between(&dom, "<h1 id=\"text\">", "</h1>"), "", "{dom}");

@@ -319,3 +319,64 @@ pub fn mode(p: &Path) -> u32 {
         .map(|m| m.permissions().mode() & 0o777)
         .unwrap_or(0)
 }
+
+/// A static web server (`python -m http.server`) for `root` on a free
+/// loopback port; killed on drop.
+pub struct WebServer {
+    child: Child,
+    pub port: u16,
+}
+
+impl WebServer {
+    pub fn start(python: &Path, root: &Path) -> WebServer {
+        let mut child = Command::new(python)
+            .args([
+                "-u",
+                "-m",
+                "http.server",
+                "0",
+                "--bind",
+                "127.0.0.1",
+                "--directory",
+            ])
+            .arg(root)
+            .env("PYTHONDONTWRITEBYTECODE", "1")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .stdin(Stdio::null())
+            .spawn()
+            .expect("python -m http.server");
+        let mut line = String::new();
+        if let Some(out) = child.stdout.take() {
+            let _ = std::io::BufRead::read_line(&mut std::io::BufReader::new(out), &mut line);
+        }
+        // "Serving HTTP on 127.0.0.1 port 41234 (http://127.0.0.1:41234/) ..."
+        let port = line
+            .split("port ")
+            .nth(1)
+            .and_then(|r| r.split_whitespace().next())
+            .and_then(|p| p.parse().ok())
+            .unwrap_or_else(|| panic!("no port in {line:?}"));
+        WebServer { child, port }
+    }
+}
+
+impl Drop for WebServer {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// The first line a process wrote to `path` (waits up to `limit`).
+pub fn first_line(path: &Path, limit: Duration) -> Option<String> {
+    let mut line = None;
+    wait_for(limit, || {
+        let text = std::fs::read_to_string(path).unwrap_or_default();
+        line = text
+            .split_once('\n')
+            .map(|(first, _)| first.trim().to_string());
+        line.is_some()
+    });
+    line
+}

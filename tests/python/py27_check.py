@@ -13,7 +13,6 @@ as under Python 3. Prints `N passed, M failed`; exits 1 if any failed.
 import argparse
 import json
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -22,7 +21,7 @@ import msgpack
 
 sys.dont_write_bytecode = True  # no __pycache__ in the source tree
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from shim_protocol_check import Daemon, check, failed, hello_handshake, passed, reply_for, SHIM  # noqa: E402
+from shim_protocol_check import Daemon, check, failed, hello_handshake, passed, reply_for, sigterm, SHIM  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 
@@ -73,11 +72,7 @@ def main():
                             stdin=subprocess.DEVNULL, env=env)
     try:
         run(daemon, shim, log_path)
-        shim.send_signal(signal.SIGTERM)
-        try:
-            rc = shim.wait(8)
-        except subprocess.TimeoutExpired:
-            rc = None
+        rc = sigterm(shim)
         check("py2.7: SIGTERM, exit 0", rc == 0, "exit %s" % rc)
         calls = stub_calls(log_path)
         uns = set(c["service"] for c in calls if c["method"] == "unsubscribe")
@@ -140,11 +135,7 @@ def bad_subscribe(daemon, opts, env, d):
         check("py2.7: connected although a subscription failed with a non-ASCII error",
               h is not None and u"ALFaceCharacteristics.subscribe" in text and u"gi\u00e0" in text,
               text[-600:])
-        shim.send_signal(signal.SIGTERM)
-        try:
-            rc = shim.wait(8)
-        except subprocess.TimeoutExpired:
-            rc = None
+        rc = sigterm(shim)
         check("py2.7: that shim exits 0 on SIGTERM", rc == 0, "exit %s" % rc)
     finally:
         if shim.poll() is None:

@@ -113,6 +113,15 @@ class Daemon:
         return out
 
 
+def sigterm(p, seconds=8):
+    """SIGTERM to a process; its exit status, or None if it did not exit."""
+    p.send_signal(signal.SIGTERM)
+    try:
+        return p.wait(seconds)
+    except subprocess.TimeoutExpired:
+        return None
+
+
 def reply_for(i):
     return lambda m: m.get("type") == "reply" and m.get("id") == i
 
@@ -230,11 +239,7 @@ def main():
         r = daemon.wait_for(reply_for(303), 10)
         check("session on the restarted NAOqi", r is not None and r["ok"], repr(r))
         # SIGTERM: unsubscribe and exit 0.
-        shim.send_signal(signal.SIGTERM)
-        try:
-            rc = shim.wait(8)
-        except subprocess.TimeoutExpired:
-            rc = None
+        rc = sigterm(shim)
         check("SIGTERM: the shim exits 0", rc == 0, "exit %s" % rc)
         c2 = calls(os.path.join(d, "fake2.calls.jsonl"))
         # (after the last subscribe: the shim also drops a stale subscription
