@@ -470,6 +470,9 @@ pub struct Calibrator {
     waiting: Option<(u64, Duration)>,
     failures: u32,
     link: bool,
+    /// Whether `set_language` went out since the start or the last outage
+    /// (the shim runs the prompts after it).
+    language_set: bool,
     next_id: u64,
     readings: [Vec<Reading>; 5],
     result: Option<Result<Outcome, String>>,
@@ -497,6 +500,7 @@ impl Calibrator {
             waiting: None,
             failures: 0,
             link: true,
+            language_set: false,
             next_id: 1,
             readings: Default::default(),
             result: None,
@@ -534,7 +538,6 @@ impl Calibrator {
         DaemonMessage::Say {
             id,
             text,
-            language: self.lang.naoqi_name().to_string(),
             volume: 80,
             speed: 100,
             pitch: 100,
@@ -547,8 +550,24 @@ impl Calibrator {
         }
     }
 
-    /// The utterance of the current step (said again after a failure or an outage).
-    fn utter(&mut self, now: Duration) -> Option<DaemonMessage> {
+    /// The utterance of the current step (said again after a failure or an
+    /// outage), after the language when it is not set yet.
+    fn utter(&mut self, now: Duration) -> Vec<DaemonMessage> {
+        let mut out = Vec::new();
+        if !self.language_set && matches!(self.step, Step::Intro | Step::Prompt(_) | Step::Thanks) {
+            self.language_set = true;
+            let id = self.next_id;
+            self.next_id += 1;
+            out.push(DaemonMessage::SetLanguage {
+                id,
+                language: self.lang.naoqi_name().to_string(),
+            });
+        }
+        out.extend(self.prompt(now));
+        out
+    }
+
+    fn prompt(&mut self, now: Duration) -> Option<DaemonMessage> {
         let p = self.script.prompts(self.lang).clone();
         match self.step {
             Step::Intro => Some(self.say(p.intro, "calibration/intro".into(), now)),
@@ -651,7 +670,10 @@ impl Calibrator {
                     s => s,
                 };
             }
-            Err(ReplyCode::NaoqiDown) => self.link = false,
+            Err(ReplyCode::NaoqiDown) => {
+                self.link = false;
+                self.language_set = false;
+            }
             Err(c) => self.fail_prompt(c.label(), now, &mut out),
         }
         out
@@ -666,6 +688,7 @@ impl Calibrator {
         }
         if !up {
             self.link = false;
+            self.language_set = false;
             self.waiting = None;
             self.step = match self.step {
                 Step::Settle(i, _) | Step::Record(i, _) => Step::Prompt(i),

@@ -36,6 +36,15 @@
 //! | `stop_all` | carry on | carry on | carry on | carry on |
 //! | `set_language` | hold | retry once, then end | end the session | retry once (after `retry_after`), then end |
 //! | `check_animations` | hold (ask again after the next hello) | carry on | carry on | carry on |
+//! | `session` | hold | carry on | carry on | carry on |
+//!
+//! Before the first step of a session, and before "welcome back" after
+//! every pause (NAOqi may have restarted), the game sends `session`
+//! (`active: true`: the shim takes the robot over: Autonomous Life, basic
+//! awareness) and `set_language`, and waits for the language's reply
+//! before anything is said; the shim runs every later command after them.
+//! The session's end sends `session` with `active: false` (the robot
+//! given back).
 //!
 //! - **hold**: NAOqi is not there, nothing was done: the game pauses at
 //!   once (as when the shim falls silent), sends nothing, and when the shim
@@ -209,6 +218,8 @@ pub enum CommandKind {
     SetLanguage,
     /// Protocol 2's `check_animations` (sent by the daemon after each hello).
     CheckAnimations,
+    /// Protocol 2's `session` (the robot taken over for a session, and given back).
+    Session,
 }
 
 impl CommandKind {
@@ -221,6 +232,7 @@ impl CommandKind {
             CommandKind::StopAll => "stop_all",
             CommandKind::SetLanguage => "set_language",
             CommandKind::CheckAnimations => "check_animations",
+            CommandKind::Session => "session",
         }
     }
 
@@ -233,6 +245,9 @@ impl CommandKind {
             DaemonMessage::SetVocabulary { .. } => Some(CommandKind::SetVocabulary),
             DaemonMessage::StopAll { .. } => Some(CommandKind::StopAll),
             DaemonMessage::Tablet { .. } => Some(CommandKind::Tablet),
+            DaemonMessage::SetLanguage { .. } => Some(CommandKind::SetLanguage),
+            DaemonMessage::CheckAnimations { .. } => Some(CommandKind::CheckAnimations),
+            DaemonMessage::Session { .. } => Some(CommandKind::Session),
         }
     }
 }
@@ -268,7 +283,7 @@ pub fn reaction(kind: CommandKind, code: ReplyCode, failures: u32) -> Reaction {
         (K::SetVocabulary, _) => once(Reaction::GiveUp),
         (K::SetLanguage, C::Unsupported) => Reaction::EndSession,
         (K::SetLanguage, _) => once(Reaction::EndSession),
-        (K::Animate | K::Tablet | K::CheckAnimations, _) => Reaction::CarryOn,
+        (K::Animate | K::Tablet | K::CheckAnimations | K::Session, _) => Reaction::CarryOn,
     }
 }
 
@@ -294,7 +309,8 @@ struct Step {
     what: StepKind,
     /// Set, and its reply awaited, before the utterance.
     vocabulary: Option<Vec<String>>,
-    tablet: Option<String>,
+    /// The tablet page: a title or a question, and its options.
+    tablet: Option<(String, Vec<String>)>,
     utterance: Rendered,
     meta: Option<Meta>,
     /// Where the game goes once the utterance has been said.
@@ -304,12 +320,34 @@ struct Step {
 /// What a step that was sent waits for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Sending {
+    /// The reply to the session's `set_language` (before the first step
+    /// and after each pause).
+    Language { id: u64, deadline: Duration },
     /// The reply to its `set_vocabulary`.
     Vocabulary { id: u64, deadline: Duration },
     /// The reply to its `say` (the robot finished speaking).
     Speech { id: u64, deadline: Duration },
     /// A failed command, sent again at `at`.
-    Retry { vocabulary: bool, at: Duration },
+    Retry { of: Awaited, at: Duration },
+}
+
+/// Which awaited command of a step failed and is sent again.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Awaited {
+    Language,
+    Vocabulary,
+    Speech,
+}
+
+impl Sending {
+    fn awaited(self) -> Awaited {
+        match self {
+            Sending::Language { .. } => Awaited::Language,
+            Sending::Vocabulary { .. } => Awaited::Vocabulary,
+            Sending::Speech { .. } => Awaited::Speech,
+            Sending::Retry { of, .. } => of,
+        }
+    }
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -388,6 +426,9 @@ pub struct Game {
     unanswerable: u32,
     unanswerable_run: u32,
     answers_ignored: u32,
+    /// Whether `session` and `set_language` went out (and the language's
+    /// reply came) since the game started or last paused.
+    robot_taken: bool,
     out: Vec<Effect>,
 }
 
@@ -415,6 +456,7 @@ impl Game {
             unanswerable: 0,
             unanswerable_run: 0,
             answers_ignored: 0,
+            robot_taken: false,
             out: Vec::new(),
         };
         g.out.push(Effect::Record(Box::new(Record::Start {
@@ -559,9 +601,25 @@ impl Game {
         self.advance(ctx);
     }
 
-    /// Sends a step: its vocabulary first (and waits), else its utterance.
+    /// Sends a step: the robot taken over first if it is not (and the
+    /// language's reply awaited), then its vocabulary (awaited), then its
+    /// utterance.
     fn send_step(&mut self, step: Box<Step>, ctx: &mut Ctx) {
         self.early = None;
+        if !self.robot_taken {
+            self.send(CommandKind::Session, |id| DaemonMessage::Session {
+                id,
+                active: true,
+            });
+            let sending = self.send_language(ctx);
+            self.phase = Phase::Saying(step, sending);
+            return;
+        }
+        self.send_rest(step, ctx);
+    }
+
+    /// The step's vocabulary (awaited), else its utterance.
+    fn send_rest(&mut self, step: Box<Step>, ctx: &mut Ctx) {
         match step.vocabulary.clone() {
             Some(words) => {
                 let sending = self.send_vocabulary(words, ctx);
@@ -571,13 +629,23 @@ impl Game {
         }
     }
 
+    fn send_language(&mut self, ctx: &Ctx) -> Sending {
+        let language = self.setup.language.naoqi_name().to_string();
+        let id = self.send(CommandKind::SetLanguage, |id| DaemonMessage::SetLanguage {
+            id,
+            language,
+        });
+        Sending::Language {
+            id,
+            deadline: ctx.now + self.timing.command_timeout,
+        }
+    }
+
     fn send_vocabulary(&mut self, words: Vec<String>, ctx: &Ctx) -> Sending {
-        let lang = self.setup.language.naoqi_name().to_string();
         let spotting = self.timing.word_spotting;
         let id = self.send(CommandKind::SetVocabulary, |id| {
             DaemonMessage::SetVocabulary {
                 id,
-                language: lang,
                 words,
                 word_spotting: spotting,
             }
@@ -590,12 +658,13 @@ impl Game {
 
     /// The tablet page, the gesture and the words of a step.
     fn send_utterance(&mut self, step: Box<Step>, ctx: &mut Ctx) {
-        if let Some(text) = step.tablet.clone() {
+        if let Some((text, options)) = step.tablet.clone() {
             if self.timing.tablet && self.setup.tablet && !self.tablet_off {
                 self.send(CommandKind::Tablet, |id| DaemonMessage::Tablet {
                     id,
                     text: Some(text),
                     image: None,
+                    options,
                 });
             }
         }
@@ -622,13 +691,11 @@ impl Game {
     }
 
     fn send_say(&mut self, step: &Step, ctx: &Ctx) -> Sending {
-        let lang = self.setup.language.naoqi_name().to_string();
         let r = &step.utterance;
         let (text, voice, meta) = (r.text.clone(), r.voice, step.meta.clone());
         let id = self.send(CommandKind::Say, |id| DaemonMessage::Say {
             id,
             text,
-            language: lang,
             volume: voice.volume,
             speed: voice.speed,
             pitch: voice.pitch,
@@ -668,9 +735,12 @@ impl Game {
             return self.effects();
         }
         let awaited = match &self.phase {
-            Phase::Saying(_, Sending::Vocabulary { id: w, .. } | Sending::Speech { id: w, .. }) => {
-                *w == id
-            }
+            Phase::Saying(
+                _,
+                Sending::Language { id: w, .. }
+                | Sending::Vocabulary { id: w, .. }
+                | Sending::Speech { id: w, .. },
+            ) => *w == id,
             _ => false,
         };
         match outcome {
@@ -685,6 +755,10 @@ impl Game {
     /// The awaited command of the step being sent succeeded.
     fn step_done(&mut self, ctx: &mut Ctx) {
         match std::mem::replace(&mut self.phase, Phase::Done) {
+            Phase::Saying(step, Sending::Language { .. }) => {
+                self.robot_taken = true;
+                self.send_rest(step, ctx);
+            }
             Phase::Saying(step, Sending::Vocabulary { .. }) => self.send_utterance(step, ctx),
             Phase::Saying(step, Sending::Speech { .. }) => self.finish_step(step, ctx),
             other => self.phase = other,
@@ -728,11 +802,10 @@ impl Game {
                     Duration::ZERO
                 };
                 if let Phase::Saying(step, s) = std::mem::replace(&mut self.phase, Phase::Done) {
-                    let vocabulary = matches!(s, Sending::Vocabulary { .. });
                     self.phase = Phase::Saying(
                         step,
                         Sending::Retry {
-                            vocabulary,
+                            of: s.awaited(),
                             at: ctx.now + delay,
                         },
                     );
@@ -743,7 +816,7 @@ impl Game {
             }
             Reaction::GiveUp if awaited => {
                 if let Phase::Saying(step, s) = std::mem::replace(&mut self.phase, Phase::Done) {
-                    let vocabulary = matches!(s, Sending::Vocabulary { .. });
+                    let vocabulary = s.awaited() == Awaited::Vocabulary;
                     self.give_up(step, vocabulary, code, ctx);
                 }
             }
@@ -762,16 +835,13 @@ impl Game {
 
     /// Sends the failed command of the step again.
     fn retry(&mut self, ctx: &mut Ctx) {
-        if let Phase::Saying(step, Sending::Retry { vocabulary, .. }) =
+        if let Phase::Saying(step, Sending::Retry { of, .. }) =
             std::mem::replace(&mut self.phase, Phase::Done)
         {
-            let sending = if vocabulary {
-                match step.vocabulary.clone() {
-                    Some(words) => self.send_vocabulary(words, ctx),
-                    None => self.send_say(&step, ctx),
-                }
-            } else {
-                self.send_say(&step, ctx)
+            let sending = match (of, step.vocabulary.clone()) {
+                (Awaited::Language, _) => self.send_language(ctx),
+                (Awaited::Vocabulary, Some(words)) => self.send_vocabulary(words, ctx),
+                _ => self.send_say(&step, ctx),
             };
             self.phase = Phase::Saying(step, sending);
         }
@@ -864,6 +934,8 @@ impl Game {
         self.pending.clear();
         self.early = None;
         self.failures = 0;
+        // NAOqi may restart before the resume: take the robot again then.
+        self.robot_taken = false;
         self.phase = match std::mem::replace(&mut self.phase, Phase::Done) {
             Phase::Saying(step, _) | Phase::Say(step) => {
                 if step.what == StepKind::Resumed {
@@ -1022,6 +1094,13 @@ impl Game {
     fn end(&mut self, ctx: &Ctx, reason: &str) {
         self.phase = Phase::Done;
         self.pending.clear();
+        // The robot goes back to how it was before the session (the shim
+        // also gives it back when it exits).
+        self.send(CommandKind::Session, |id| DaemonMessage::Session {
+            id,
+            active: false,
+        });
+        self.robot_taken = false;
         self.out.push(Effect::Record(Box::new(Record::End {
             session: self.setup.session_id.clone(),
             at: ctx.wall,
@@ -1049,6 +1128,11 @@ impl Game {
             return self.effects();
         }
         match self.phase.clone() {
+            Phase::Saying(_, Sending::Language { deadline, .. }) if ctx.now >= deadline => {
+                self.timeouts += 1;
+                warn!("set_language got no reply in time");
+                self.failed(CommandKind::SetLanguage, ReplyCode::Failed, true, ctx);
+            }
             Phase::Saying(_, Sending::Vocabulary { deadline, .. }) if ctx.now >= deadline => {
                 self.timeouts += 1;
                 warn!("set_vocabulary got no reply in time");
@@ -1158,7 +1242,7 @@ impl Game {
                         "instruction",
                         Phase::Instruction { step: 1 },
                     );
-                    s.tablet = Some(format!("{title}\n{}", list.join("\n")));
+                    s.tablet = Some((title.clone(), list));
                     self.start(s, ctx);
                 } else if let Some(ing) = self.setup.recipe.ingredients.get(step - 1).cloned() {
                     let vars = [
@@ -1217,7 +1301,7 @@ impl Game {
                 let s = Step {
                     what: StepKind::Question { q, attempt },
                     vocabulary: Some(question.vocabulary(lang)),
-                    tablet: Some(format!("{}\n{}", question.prompt(lang), options.join("\n"))),
+                    tablet: Some((question.prompt(lang).to_string(), options.clone())),
                     utterance: Rendered { text, ..intro },
                     meta: self.meta("question", Some(q), None),
                     then: Phase::Listen {

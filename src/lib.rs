@@ -42,20 +42,22 @@
 //! - [`recipe`], [`answer`], [`personality`]: the quiz content
 //!   (`assets/recipes/`), understanding spoken answers (number words, yes
 //!   and no), and rendering an action as a personality's words, voice and
-//!   animation (`assets/personalities/`).
-//! - [`game`]: one session as a state machine: greeting, instructions, the
-//!   8 questions in five stages, feedback chosen by the greedy policy,
-//!   pauses when the robot is lost, goodbye; every utterance a step that
-//!   only an `ok` reply finishes, with a policy per command and reply code
-//!   ([`game::reaction`]: hold and repeat after an outage, retry, record a
-//!   question the robot cannot listen for as unanswerable); its output is
-//!   commands and [`session`] records.
+//!   animation (`assets/personalities/`), less the animations the robot
+//!   lacks (a fallback gesture instead).
+//! - [`game`]: one session as a state machine: the robot taken over and
+//!   the language set (again after each resume), greeting, instructions,
+//!   the 8 questions in five stages, feedback chosen by the greedy policy,
+//!   pauses when the robot is lost, goodbye, the robot given back; every
+//!   utterance a step that only an `ok` reply finishes, with a policy per
+//!   command and reply code ([`game::reaction`]: hold and repeat after an
+//!   outage, retry, record a question the robot cannot listen for as
+//!   unanswerable); its output is commands and [`session`] records.
 //! - [`calibration`]: the once-per-robot gaze calibration as a state
 //!   machine (prompts, readings of head pose and eyes per target) and the
 //!   calibration file it writes (signs, centre, thresholds).
-//! - [`wire`]: the daemon-shim protocol (MessagePack maps) and its bounded
-//!   decoder (frame size, and values counted before decoding), and
-//!   [`wire::printable`] for peer text in log lines.
+//! - [`wire`]: the daemon-shim protocol 2 (MessagePack maps, reply codes)
+//!   and its bounded decoder (frame size, and values counted before
+//!   decoding), and [`wire::printable`] for peer text in log lines.
 //!
 //! Shell (sockets, timers, files, signals):
 //! - [`daemon`]: `sar-adapt run`, the on-robot loop: [`daemon::claim`]
@@ -72,7 +74,8 @@
 //!   [`daemon::stats`] (measured rate and jitter over the whole run),
 //!   [`daemon::lograte`] (rate limits of the log lines a peer can
 //!   trigger), [`daemon::calibrate`] (`sar-adapt calibrate` on the same
-//!   sockets).
+//!   sockets); after every shim hello it asks which animations the robot
+//!   has (`check_animations`).
 //! - [`sim`]: a simulated Pepper (a stand-in for the NAOqi shim on the same
 //!   protocol) with a simulated user, and faults to inject (NAOqi outages,
 //!   refused vocabularies); it drives the same core.
@@ -86,11 +89,14 @@
 //! - [`svg`]: the SVG charts (convergence plots, session reports).
 //! - [`cli`]: the `sar-adapt` subcommands (`train`, `inspect`, `eval`,
 //!   `solve`, `fit`, `ope`, `synth`, `figures`, `bench`, `run`, `sim`,
-//!   `demo`, `report`, `calibrate`); their stdout survives a closed pipe
-//!   and reports a full disk.
+//!   `demo`, `report`, `calibrate`, `preflight`: on the robot, the shim's
+//!   `--preflight` checks plus the daemon's sockets); their stdout
+//!   survives a closed pipe and reports a full disk.
 //!
 //! The NAOqi shim is Python (`assets/shim/sar_shim.py`): it runs beside
-//! NAOqi on the robot and speaks [`wire`] to the daemon.
+//! NAOqi on the robot and speaks [`wire`] to the daemon; it owns the robot
+//! for each session (Autonomous Life, basic awareness). The tablet page
+//! (`assets/tablet/`) is a NAOqi app fed through ALMemory.
 //!
 //! Data flow, offline: user model + engagement + reward -> [`env::Env`] ->
 //! [`train::train`] -> [`qtable::QTable`] file -> [`policy::Policy`] ->

@@ -563,16 +563,33 @@ fn bare(p: Personality) -> (World, Game) {
 #[test]
 fn a_lost_robot_pauses_resumes_and_times_out_cleanly() {
     let (mut w, mut g) = bare(Personality::Extrovert);
-    let mut last_say = None;
-    for _ in 0..5 {
-        w.now += ms(100);
-        for e in g.tick(&mut ctx!(w)) {
-            if let Effect::Send(DaemonMessage::Say { id, .. }) = e {
-                last_say = Some(id);
-            }
-        }
-    }
-    let said = last_say.expect("greeting said");
+    // The id of the `set_language` among `effects`, if one was sent.
+    let language = |effects: &[Effect]| {
+        effects.iter().find_map(|e| match e {
+            Effect::Send(DaemonMessage::SetLanguage { id, .. }) => Some(*id),
+            _ => None,
+        })
+    };
+    let says = |effects: &[Effect]| {
+        effects
+            .iter()
+            .filter_map(|e| match e {
+                Effect::Send(DaemonMessage::Say { id, meta, .. }) => {
+                    Some((*id, meta.as_ref().map(|m| m.stage.clone())))
+                }
+                _ => None,
+            })
+            .collect::<Vec<_>>()
+    };
+    w.now += ms(100);
+    let first = g.tick(&mut ctx!(w));
+    let set = language(&first).expect("the language is set first");
+    assert!(says(&first).is_empty(), "nothing is said before its reply");
+    let greeting = g.on_reply(set, Ok(()), &mut ctx!(w));
+    let said = says(&greeting)
+        .first()
+        .map(|(id, _)| *id)
+        .expect("greeting said");
     let _ = g.on_link(false, &mut ctx!(w));
     assert!(g.paused());
     // Replies from before the loss do not move a paused game.
@@ -581,12 +598,49 @@ fn a_lost_robot_pauses_resumes_and_times_out_cleanly() {
     assert!(g.tick(&mut ctx!(w)).is_empty());
     let back = g.on_link(true, &mut ctx!(w));
     assert!(!g.paused());
-    assert!(back.iter().any(|e| matches!(e, Effect::Send(DaemonMessage::Say { meta: Some(m), .. }) if m.stage == "resumed")));
+    let set = language(&back).expect("the language is set again after the resume");
+    let back = g.on_reply(set, Ok(()), &mut ctx!(w));
+    assert!(says(&back)
+        .iter()
+        .any(|(_, s)| s.as_deref() == Some("resumed")));
     let _ = g.on_link(false, &mut ctx!(w));
     w.now += Duration::from_secs(61);
     let out = g.tick(&mut ctx!(w));
     assert!(g.finished());
     assert!(out.iter().any(|e| matches!(e, Effect::Record(r) if matches!(**r, Record::End { ref reason, .. } if reason == "robot_lost"))));
+}
+
+#[test]
+fn a_language_the_robot_cannot_set_is_retried_once_then_ends_the_session_unsaid() {
+    for code in [ReplyCode::Failed, ReplyCode::Unsupported] {
+        let mut s = Script::new(Personality::Introvert, Language::It);
+        s.outcome = Box::new(move |m, _| match m {
+            DaemonMessage::SetLanguage { .. } => Err(code),
+            _ => Ok(()),
+        });
+        let r = run(s);
+        assert_eq!(end_reason(&r.records), "robot_unable", "{code:?}");
+        let tries = r
+            .sent
+            .iter()
+            .filter(|m| matches!(m, DaemonMessage::SetLanguage { .. }))
+            .count();
+        assert_eq!(
+            tries,
+            if code == ReplyCode::Failed { 2 } else { 1 },
+            "{code:?}"
+        );
+        assert!(
+            !r.sent
+                .iter()
+                .any(|m| matches!(m, DaemonMessage::Say { .. })),
+            "{code:?}: nothing said in a language the robot may not speak"
+        );
+        assert!(matches!(
+            r.sent.last(),
+            Some(DaemonMessage::Session { active: false, .. })
+        ));
+    }
 }
 
 #[test]
@@ -1129,4 +1183,89 @@ fn a_decision_on_a_window_without_gaze_says_so_in_its_record() {
             );
         }
     }
+}
+
+#[test]
+fn the_language_is_set_once_per_session_and_after_a_resume() {
+    for lang in [Language::It, Language::En] {
+        let (sent, _, g) = play(Personality::Extrovert, lang, move |q, r| {
+            Some(right(q, r, lang))
+        });
+        assert!(g.finished());
+        let languages: Vec<&str> = sent
+            .iter()
+            .filter_map(|m| match m {
+                DaemonMessage::SetLanguage { language, .. } => Some(language.as_str()),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(
+            languages,
+            vec![lang.naoqi_name()],
+            "exactly once, the session's"
+        );
+        // Before the greeting, after the robot is taken over; given back at the end.
+        let first_say = sent
+            .iter()
+            .position(|m| matches!(m, DaemonMessage::Say { .. }))
+            .unwrap();
+        let set = sent
+            .iter()
+            .position(|m| matches!(m, DaemonMessage::SetLanguage { .. }))
+            .unwrap();
+        let take = sent
+            .iter()
+            .position(|m| matches!(m, DaemonMessage::Session { active: true, .. }))
+            .unwrap();
+        assert!(take < set && set < first_say);
+        assert!(matches!(
+            sent.last(),
+            Some(DaemonMessage::Session { active: false, .. })
+        ));
+        assert_eq!(
+            sent.iter()
+                .filter(|m| matches!(m, DaemonMessage::Session { .. }))
+                .count(),
+            2
+        );
+        // Each question goes to the tablet as its prompt and its options.
+        let recipe = Recipe::resolve("pasta-al-pomodoro").unwrap();
+        let q0 = &recipe.questions[0];
+        assert!(sent.iter().any(|m| matches!(m,
+            DaemonMessage::Tablet { text: Some(t), options, .. }
+                if t == q0.prompt(lang) && *options == q0.options(lang))));
+    }
+    // After an outage: the robot taken again and the language set again,
+    // its reply awaited, before the "welcome back".
+    let mut s = Script::new(Personality::Extrovert, Language::En);
+    s.outage = Some(Outage {
+        at: at_second_ingredient,
+        cut: ms(300),
+        down: Duration::from_secs(8),
+        shim: ShimKind::Proto2,
+        silent_hello: false,
+    });
+    let r = run(s);
+    assert_eq!(end_reason(&r.records), "completed");
+    let sets: Vec<usize> = r
+        .sent
+        .iter()
+        .enumerate()
+        .filter(|(_, m)| matches!(m, DaemonMessage::SetLanguage { language, .. } if language == "English"))
+        .map(|(i, _)| i)
+        .collect();
+    assert_eq!(sets.len(), 2, "at the start and after the resume");
+    let resumed = r
+        .sent
+        .iter()
+        .position(|m| matches!(m, DaemonMessage::Say { meta: Some(m), .. } if m.stage == "resumed"))
+        .expect("a welcome back");
+    assert!(sets[1] < resumed);
+    assert_eq!(
+        r.sent
+            .iter()
+            .filter(|m| matches!(m, DaemonMessage::Session { active: true, .. }))
+            .count(),
+        2
+    );
 }

@@ -12,7 +12,7 @@
 
 mod common;
 
-use common::{bin, read_json, repo, signal, wait_exit, wait_for, Tmp};
+use common::{bin, first_line, read_json, repo, signal, wait_exit, wait_for, Tmp, WebServer};
 use serde_json::Value;
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
@@ -319,22 +319,12 @@ impl Robot {
             .spawn()
             .unwrap();
         self.fake = Some(child);
-        let mut url = String::new();
-        let up = wait_for(Duration::from_secs(20), || {
-            let text = std::fs::read_to_string(&out).unwrap_or_default();
-            match text.split_once('\n') {
-                Some((first, _)) => {
-                    url = first.trim().to_string();
-                    true
-                }
-                None => false,
-            }
+        let url = first_line(&out, Duration::from_secs(20)).unwrap_or_else(|| {
+            panic!(
+                "fake Pepper {n} printed no URL: {}",
+                self.read(&format!("fake{n}.log"))
+            )
         });
-        assert!(
-            up,
-            "fake Pepper {n} printed no URL: {}",
-            self.read(&format!("fake{n}.log"))
-        );
         assert!(
             url.starts_with("tcp://127.0.0.1:"),
             "fake Pepper URL {url:?}"
@@ -806,17 +796,88 @@ fn whole_game(personality: &str, seed: u64) -> Vec<(i64, i64, i64)> {
     for (i, (m, _)) in asr.iter().enumerate() {
         if m == "setVocabulary" {
             assert!(
-                i >= 2
-                    && asr[i - 2].0 == "pause"
-                    && asr[i - 2].1[0] == true
-                    && asr[i - 1].0 == "setLanguage",
+                i >= 1 && asr[i - 1].0 == "pause" && asr[i - 1].1[0] == true,
                 "{:?}",
-                &asr[i.saturating_sub(2)..=i]
+                &asr[i.saturating_sub(1)..=i]
             );
             assert!(
                 asr[i + 1].0 == "pause" && asr[i + 1].1[0] == false,
                 "engine resumed after setVocabulary"
             );
+        }
+    }
+    // The language once per session, for speech and recognition, before
+    // the first word; no utterance switches it.
+    let language = match r.session()[0]["language"].as_str() {
+        Some("en") => "English",
+        _ => "Italian",
+    };
+    for service in ["ALTextToSpeech", "ALSpeechRecognition"] {
+        let sets: Vec<&Value> = calls
+            .iter()
+            .filter(|c| c["service"] == service && c["method"] == "setLanguage")
+            .collect();
+        assert_eq!(sets.len(), 1, "{service}.setLanguage once: {sets:?}");
+        assert_eq!(sets[0]["args"][0], language);
+        assert!(
+            sets[0]["t"].as_f64().unwrap_or(0.0) <= said[0].t,
+            "{service} language set before the greeting"
+        );
+    }
+    assert!(
+        calls
+            .iter()
+            .filter(|c| c["service"] == "ALTextToSpeech" && c["method"] == "say")
+            .all(|c| c["args"].as_array().is_some_and(|a| a.len() == 1)),
+        "say(text) only: the language is set once"
+    );
+    // The session owned the robot: Autonomous Life (on at start, as on a
+    // woken Pepper, its dialog holding the recogniser) disabled before the
+    // first word, the head kept on the person, and all given back after
+    // the last word.
+    let states: Vec<(f64, String)> = calls
+        .iter()
+        .filter(|c| c["service"] == "ALAutonomousLife" && c["method"] == "setState")
+        .map(|c| {
+            (
+                c["t"].as_f64().unwrap_or(0.0),
+                c["args"][0].as_str().unwrap_or_default().to_string(),
+            )
+        })
+        .collect();
+    assert!(
+        states.len() == 2
+            && states[0].1 == "disabled"
+            && states[0].0 <= said[0].t
+            && states[1].1 == "solitary"
+            && states[1].0 >= said.last().unwrap().t,
+        "Autonomous Life around the session: {states:?}"
+    );
+    for (method, arg) in [
+        ("setEngagementMode", "FullyEngaged"),
+        ("setTrackingMode", "Head"),
+    ] {
+        assert!(
+            calls.iter().any(|c| c["service"] == "ALBasicAwareness"
+                && c["method"] == method
+                && c["args"][0] == arg
+                && c["t"].as_f64().unwrap_or(f64::MAX) <= said[0].t),
+            "ALBasicAwareness.{method}({arg}) before the greeting"
+        );
+    }
+    assert!(
+        !r.truth(1).iter().any(|t| t["taken_by_dialog"] == true),
+        "Autonomous Life's dialog took an answer"
+    );
+    // Every animation path of both personalities was checked on the robot.
+    let checked: BTreeSet<&str> = calls
+        .iter()
+        .filter(|c| c["method"] == "isBehaviorInstalled")
+        .filter_map(|c| c["args"][0].as_str())
+        .collect();
+    for name in ["extrovert", "introvert"] {
+        for a in Personality::load(name).all_animations() {
+            assert!(checked.contains(a.as_str()), "{a} not checked");
         }
     }
     // SIGTERM: everything unsubscribed.
@@ -829,6 +890,7 @@ fn whole_game(personality: &str, seed: u64) -> Vec<(i64, i64, i64)> {
         unsub,
         BTreeSet::from([
             "ALFaceCharacteristics",
+            "ALFaceDetection",
             "ALGazeAnalysis",
             "ALPeoplePerception",
             "ALSpeechRecognition"
@@ -883,7 +945,7 @@ fn the_shim_is_python_2_7_and_3_7_compatible() {
         "vermin found no Python 2 compatibility:\n{text}"
     );
     // A real Python 2.7, when there is one, must at least compile it.
-    match python27() {
+    match require_python27("compiling the shim with Python 2.7") {
         Some(p) => {
             let code =
                 "import sys; compile(open(sys.argv[1]).read(), sys.argv[1], 'exec'); print('ok')";
@@ -900,7 +962,7 @@ fn the_shim_is_python_2_7_and_3_7_compatible() {
             );
             eprintln!("naoqi_e2e: {} compiles the shim", p.display());
         }
-        None => eprintln!("naoqi_e2e: no Python 2.7 here: only vermin checked 2.7"),
+        None => eprintln!("naoqi_e2e: only vermin checked 2.7"),
     }
 }
 
@@ -980,13 +1042,28 @@ fn py27_site(py2: &Path) -> Result<PathBuf, String> {
     Ok(site)
 }
 
+/// A Python 2.7, or a loud skip; with `SAR_REQUIRE_PY27=1` (CI, which
+/// installs one) its absence is a failure.
+fn require_python27(what: &str) -> Option<PathBuf> {
+    let found = python27();
+    if found.is_none() {
+        assert!(
+            std::env::var("SAR_REQUIRE_PY27").as_deref() != Ok("1"),
+            "SAR_REQUIRE_PY27=1 but no Python 2.7 was found (python2.7 on the PATH, pyenv's 2.7.x, or SAR_PYTHON27): {what} needs it; `pyenv install 2.7.18` makes one"
+        );
+        eprintln!(
+            "naoqi_e2e: SKIPPED: {what}: no Python 2.7 here (python2.7, pyenv 2.7.x or SAR_PYTHON27; `pyenv install 2.7.18`)"
+        );
+    }
+    found
+}
+
 #[test]
 fn the_shim_runs_under_python_2_7() {
     let py = python();
-    let Some(py2) = python27() else {
-        eprintln!(
-            "naoqi_e2e: no Python 2.7 here (set SAR_PYTHON27): the shim was not run under 2.7"
-        );
+    let Some(py2) =
+        require_python27("the shim under Python 2.7 (NAOqi 2.5's, with non-ASCII NAOqi errors)")
+    else {
         return;
     };
     let site = py27_site(&py2).unwrap_or_else(|e| {
@@ -1118,6 +1195,7 @@ fn naoqi_restarts_mid_game_and_the_shim_reconnects() {
         ("ALPeoplePerception", "sar_shim"),
         ("ALGazeAnalysis", "sar_shim"),
         ("ALFaceCharacteristics", "sar_shim"),
+        ("ALFaceDetection", "sar_shim"),
     ] {
         assert!(
             subscribed.contains(&(want.0.to_string(), want.1.to_string())),
@@ -1146,6 +1224,18 @@ fn naoqi_restarts_mid_game_and_the_shim_reconnects() {
         .map(|v| v.as_str().unwrap().to_string())
         .collect();
     let said = says(&calls);
+    // The restarted NAOqi got the session's language again, before the
+    // "welcome back".
+    let set: Vec<f64> = calls
+        .iter()
+        .filter(|c| c["service"] == "ALTextToSpeech" && c["method"] == "setLanguage")
+        .filter_map(|c| c["t"].as_f64())
+        .collect();
+    assert!(
+        set.len() == 1 && said.first().is_some_and(|s| set[0] <= s.t),
+        "language after the NAOqi restart: {set:?}\n{}",
+        r.logs()
+    );
     assert!(
         said.first().is_some_and(|s| resumed.contains(&s.text)),
         "first words after the restart: {:?}\n{}",
@@ -1469,4 +1559,202 @@ fn naoqi_killed_at_a_random_stage_every_utterance_reaches_a_running_naoqi_once()
     for h in handles {
         h.join().expect("game thread");
     }
+}
+
+// ---- the robot preflight ----------------------------------------------------------
+
+/// `sar-adapt preflight` against a fake Pepper: (exit code, stdout).
+fn preflight(tmp: &Tmp, url: &str, extra: &[&str]) -> (i32, String) {
+    let out = Command::new(bin())
+        .args(["preflight", "--config"])
+        .arg(tmp.path("config.toml"))
+        .arg("--runtime-dir")
+        .arg(tmp.path("run"))
+        .arg("--python")
+        .arg(python())
+        .arg("--shim")
+        .arg(shim_path())
+        .args(["--qi-url", url, "--daemon-wait", "3"])
+        .args(extra)
+        .env_remove("SAR_SHIM_PYTHON")
+        .stdin(Stdio::null())
+        .output()
+        .unwrap();
+    (
+        out.status.code().unwrap_or(-1),
+        format!(
+            "{}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        ),
+    )
+}
+
+/// The line of one check (`  ok    naoqi  ...`).
+fn check_line<'a>(out: &'a str, check: &str) -> &'a str {
+    out.lines()
+        .find(|l| l.split_whitespace().nth(1) == Some(check))
+        .unwrap_or_else(|| panic!("no {check} line:\n{out}"))
+}
+
+fn fake_for_preflight(tmp: &Tmp, n: u32, extra: &[&str]) -> (Child, String) {
+    let out = tmp.path(&format!("pf-fake{n}.out"));
+    let child = pycmd(&python())
+        .arg(fake_path())
+        .args(["--no-person", "--calls"])
+        .arg(tmp.path(&format!("pf-fake{n}.calls.jsonl")))
+        .args(extra)
+        .stdout(std::fs::File::create(&out).unwrap())
+        .stderr(std::fs::File::create(tmp.path(&format!("pf-fake{n}.log"))).unwrap())
+        .stdin(Stdio::null())
+        .spawn()
+        .unwrap();
+    let url = first_line(&out, Duration::from_secs(20)).expect("fake Pepper printed no URL");
+    (child, url)
+}
+
+#[test]
+fn the_preflight_says_what_blocks_a_session_on_a_robot_with_things_missing() {
+    python();
+    let tmp = Tmp::new("qpre");
+    std::fs::write(
+        tmp.path("config.toml"),
+        "[session]\nlanguage = \"it\"\nstart = \"caregiver\"\n",
+    )
+    .unwrap();
+    // The tablet page, served as the robot serves its apps.
+    let www = tmp.path("www/apps/sar-adapt");
+    std::fs::create_dir_all(&www).unwrap();
+    for f in ["index.html", "sar-qi.js", "sar-tablet.js", "sar-adapt.css"] {
+        std::fs::copy(repo().join("assets/tablet/html").join(f), www.join(f)).unwrap();
+    }
+    let server = WebServer::start(&python(), &tmp.path("www"));
+    let port = server.port;
+    let page = format!("http://127.0.0.1:{port}/apps/sar-adapt/index.html");
+    let mut daemon = Command::new(bin())
+        .args(["run", "--config"])
+        .arg(tmp.path("config.toml"))
+        .arg("--runtime-dir")
+        .arg(tmp.path("run"))
+        .arg("--state-dir")
+        .arg(tmp.path("state"))
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(tmp.path("daemon.log")).unwrap())
+        .stdin(Stdio::null())
+        .spawn()
+        .unwrap();
+    assert!(wait_for(Duration::from_secs(10), || tmp
+        .path("run/events.sock")
+        .exists()));
+
+    // A complete robot (NAOqi 2.9's login path, too): every check passes.
+    std::fs::write(tmp.path("password"), "secret\n").unwrap();
+    let (mut fake, url) = fake_for_preflight(&tmp, 1, &["--tablet"]);
+    let (code, out) = preflight(
+        &tmp,
+        &url,
+        &[
+            "--tablet-url",
+            &page,
+            "--user",
+            "nao",
+            "--password-file",
+            tmp.path("password").to_str().unwrap(),
+        ],
+    );
+    let _ = fake.kill();
+    let _ = fake.wait();
+    assert_eq!(code, 0, "{out}");
+    for (check, want) in [
+        ("python", "Python 3."),
+        ("msgpack", "msgpack 1."),
+        ("pyzmq", "pyzmq 27."),
+        ("naoqi", "NAOqi 2.5.10.7"),
+        ("tts_languages", "Italian"),
+        ("asr_languages", "English"),
+        ("extractors", "ALFaceDetection"),
+        ("tablet", "is served"),
+        ("autonomous_life", "state solitary"),
+        ("daemon_events", "accepts"),
+        ("daemon_commands", "sends the daemon's"),
+    ] {
+        let l = check_line(&out, check);
+        assert!(
+            l.trim_start().starts_with("ok") && l.contains(want),
+            "{l}\n{out}"
+        );
+    }
+    let n: usize = ["extrovert", "introvert"]
+        .iter()
+        .flat_map(|p| Personality::load(p).all_animations())
+        .collect::<BTreeSet<_>>()
+        .len();
+    assert!(
+        check_line(&out, "animations").contains(&format!("all {n} animations")),
+        "{out}"
+    );
+    let calls = read_lines(&tmp.path("pf-fake1.calls.jsonl"));
+    assert_eq!(
+        calls
+            .iter()
+            .filter(|c| c["method"] == "isBehaviorInstalled")
+            .count(),
+        n,
+        "every animation of both personalities asked once"
+    );
+
+    // A robot without Italian, without gaze analysis, without one animation
+    // and without a tablet, and no daemon: the blocking ones FAIL with a
+    // fix, the others WARN, and the exit code says a session cannot run.
+    let _ = daemon.kill();
+    let _ = daemon.wait();
+    let (mut fake, url) = fake_for_preflight(
+        &tmp,
+        2,
+        &[
+            "--languages",
+            "English,French",
+            "--without",
+            "ALGazeAnalysis",
+            "--uninstall",
+            "animations/Stand/Gestures/Hey_1",
+        ],
+    );
+    let (code, out) = preflight(&tmp, &url, &["--tablet-url", &page]);
+    let _ = fake.kill();
+    let _ = fake.wait();
+    assert_eq!(code, 1, "{out}");
+    for check in [
+        "tts_languages",
+        "asr_languages",
+        "extractors",
+        "daemon_events",
+        "daemon_commands",
+    ] {
+        let l = check_line(&out, check);
+        assert!(
+            l.trim_start().starts_with("FAIL") && l.contains("-> fix: "),
+            "{l}\n{out}"
+        );
+    }
+    assert!(check_line(&out, "tts_languages").contains("missing Italian"));
+    assert!(check_line(&out, "extractors").contains("ALGazeAnalysis"));
+    for check in ["animations", "tablet"] {
+        assert!(
+            check_line(&out, check).trim_start().starts_with("WARN"),
+            "{out}"
+        );
+    }
+    assert!(check_line(&out, "animations").contains("animations/Stand/Gestures/Hey_1"));
+    assert!(check_line(&out, "naoqi").trim_start().starts_with("ok"));
+
+    // NAOqi not there at all.
+    let (code, out) = preflight(&tmp, "tcp://127.0.0.1:9", &[]);
+    assert_eq!(code, 1, "{out}");
+    let l = check_line(&out, "naoqi");
+    assert!(
+        l.trim_start().starts_with("FAIL") && l.contains("-> fix: "),
+        "{l}"
+    );
+    drop(server);
 }

@@ -17,7 +17,8 @@ Usage
     python sar_shim.py [--qi-url URL] [--user U --password P]
                        [--events ENDPOINT] [--commands ENDPOINT]
                        [--name NAME] [--poll-hz HZ] [--heartbeat S]
-                       [--log-level LEVEL] [--event KEY ...]
+                       [--log-level LEVEL] [--event KEY ...] [--tablet-url URL]
+                       [--autonomous-life disabled|leave] [--basic-awareness head|off]
 
 Options (each may also come from the environment variable in brackets,
 which is what the systemd units and `shim.env` use):
@@ -50,34 +51,61 @@ which is what the systemd units and `shim.env` use):
 --log-level LEVEL   debug, info, warning or error [SAR_SHIM_LOG_LEVEL];
                     default info. Logs go to stderr.
 --event KEY         one more ALMemory event to forward (repeatable).
+--autonomous-life M during a session [SAR_SHIM_AUTONOMOUS_LIFE]: `disabled`
+                    (default) sets Autonomous Life to disabled (its
+                    launchpad focuses activities by itself and its ALDialog
+                    holds the recogniser and talks), wakes the robot if that
+                    rested it, and gives the previous state back after the
+                    session and when the shim exits; `leave` touches
+                    neither it nor basic awareness.
+--basic-awareness B with Autonomous Life disabled [SAR_SHIM_BASIC_AWARENESS]:
+                    `head` (default) keeps the head on the person
+                    (FullyEngaged, head tracking, people as the only
+                    stimulus: gaze estimation needs the face in view),
+                    `off` leaves basic awareness off.
+--tablet-url URL    the project's tablet page, shown with
+                    ALTabletService.showWebview(URL) [SAR_SHIM_TABLET_URL];
+                    default http://198.18.0.1/apps/sar-adapt/index.html.
 
 What it does
 ------------
-- Perception: subscribes ALPeoplePerception, ALGazeAnalysis and
-  ALFaceCharacteristics (`subscribe(name)`) and ALSpeechRecognition under
-  NAME; listens with `ALMemory.subscriber(key).signal` to FaceDetected,
+- Perception: subscribes every extractor whose keys the daemon reads,
+  ALPeoplePerception, ALGazeAnalysis, ALFaceCharacteristics and
+  ALFaceDetection (FaceDetected is its event), and ALSpeechRecognition,
+  under NAME (`subscribe(name)`), and unsubscribes them all on exit;
+  listens with `ALMemory.subscriber(key).signal` to FaceDetected,
   WordRecognized, PeoplePerception/JustArrived and JustLeft,
   GazeAnalysis/PersonStartsLookingAtRobot and PersonStopsLookingAtRobot,
   FaceCharacteristics/PersonSmiling, SarAdapt/Personality, SarAdapt/Profile
   and SarAdapt/Start; reads PeoplePerception/PeopleList and, for each
-  person, GazeDirection, IsLookingAtRobot, LookingAtRobotScore,
-  SmileProperties, HeadAngles and IsFaceDetected with one getListData call
-  per poll. Each value goes to the daemon as
-  {"type": "event", "key": K, "value": V, "ts": unix_seconds}, converted
-  to plain lists, numbers and strings; missing (None), non-finite or
-  oversized values are skipped.
-- Commands, all through `_async=True` futures, each answered with exactly
-  one {"type": "reply", "id", "ok", "error", "elapsed_ms"} when the robot
-  has finished it (NAOqi's error text when it failed):
-  say -> ALTextToSpeech.say("\\vol=V\\ \\rspd=S\\ \\vct=P\\ " + text, language)
+  person, GazeDirection, IsLookingAtRobot, LookingAtRobotScore, HeadAngles,
+  SmileProperties, IsFaceDetected and IsVisible with one getListData call
+  per poll. ALMemory keeps a person's last values after the extractors
+  stopped updating them, so a polled value goes out only when its
+  extractor's group of values changed since the last poll (PERSON_GROUPS),
+  PeopleList when it changed or once a second. Each value goes to the
+  daemon as {"type": "event", "key": K, "value": V, "ts": unix_seconds},
+  converted to plain lists, numbers and strings; missing (None),
+  non-finite or oversized values are skipped.
+- Commands (protocol 2), all through `_async=True` futures, each answered
+  with exactly one {"type": "reply", "id", "ok", "error", "elapsed_ms"}
+  (plus "code" when it failed: naoqi_down, grammar, unsupported or failed)
+  when the robot has finished it (NAOqi's error text when it failed):
+  say -> ALTextToSpeech.say("\\vol=V\\ \\rspd=S\\ \\vct=P\\ " + text)
   with V clamped to 0..100, S to 50..400, P to 50..200 (inline tags, so no
-  global TTS setting is changed); animate -> ALAnimationPlayer.run(path) or
-  runTag(tag); set_vocabulary -> ALSpeechRecognition pause(True),
-  setLanguage, setVocabulary(words, word_spotting), pause(False) (each
-  error reported; the engine is always resumed); stop_all ->
+  global TTS setting is changed), in the language set_language set;
+  animate -> ALAnimationPlayer.run(path) or runTag(tag); set_language ->
+  ALTextToSpeech.setLanguage, ALSpeechRecognition pause(True), setLanguage,
+  pause(False) (says and gestures sent after it wait for it);
+  set_vocabulary -> ALSpeechRecognition pause(True), setVocabulary(words,
+  word_spotting), pause(False) (each error reported; the engine is always
+  resumed); check_animations -> ALBehaviorManager.isBehaviorInstalled per
+  path, the reply's "missing" lists the absent ones; session -> the robot
+  taken over for a session and given back; stop_all ->
   ALTextToSpeech.stopAll() and the running animations cancelled; tablet ->
-  ALTabletService (showImage, executeJS on the shown webview) or
-  ok=false, error "unsupported" without it.
+  ALTabletService.showWebview(--tablet-url) once per NAOqi connection and
+  {text, image, options} as a JSON string raised as the ALMemory event
+  SarAdapt/Tablet (the page reads it), or code "unsupported" without it.
 - A bad command (not MessagePack, unknown type, missing, unknown or
   mistyped field) is answered with an error when it has an id, otherwise
   logged and counted. Nothing the daemon or NAOqi does stops the shim.
@@ -96,7 +124,9 @@ What it does
   commands that were running. The daemon gone: libzmq reconnects by
   itself; nothing queues for a dead daemon (ZMQ_IMMEDIATE, small HWMs,
   ZMQ_LINGER 0).
-- SIGTERM or SIGINT: unsubscribes everything from NAOqi and exits 0.
+- SIGTERM or SIGINT: gives the robot back (Autonomous Life, basic
+  awareness) when a session had it, unsubscribes everything from NAOqi and
+  exits 0.
 """
 
 from __future__ import absolute_import, division, print_function
@@ -131,11 +161,13 @@ except ImportError:
     qi = None
 
 VERSION = "0.1.0"
-PROTOCOL = 1
+PROTOCOL = 2
 MAX_MESSAGE_BYTES = 64 * 1024
 MAX_DEPTH = 16
 MAX_TEXT_BYTES = 4096
 MAX_WORDS = 512
+MAX_PATHS = 512
+MAX_OPTIONS = 16
 MAX_PEOPLE = 8
 MAX_ERROR_CHARS = 1000
 
@@ -152,19 +184,43 @@ EVENT_KEYS = [
     "SarAdapt/Start",
 ]
 PEOPLE_LIST = "PeoplePerception/PeopleList"
-PERSON_LEAVES = [
-    "GazeDirection",
-    "IsLookingAtRobot",
-    "LookingAtRobotScore",
-    "SmileProperties",
-    "HeadAngles",
-    "IsFaceDetected",
+# The per-person keys polled, grouped by the extractor that writes them. A
+# group goes to the daemon only when one of its values changed since the
+# last poll: ALMemory keeps a person's last values after the extractor
+# stopped updating them (the person turned away or left), and re-sending
+# those would report the person as still looking. Within a group an
+# unchanged value beside a changed one is live (a steady IsLookingAtRobot
+# while the gaze angles move) and goes too.
+PERSON_GROUPS = [
+    ("ALGazeAnalysis", ["GazeDirection", "IsLookingAtRobot", "LookingAtRobotScore", "HeadAngles"]),
+    ("ALFaceCharacteristics", ["SmileProperties"]),
+    ("ALPeoplePerception", ["IsFaceDetected", "IsVisible"]),
 ]
-EXTRACTORS = ["ALPeoplePerception", "ALGazeAnalysis", "ALFaceCharacteristics"]
+PERSON_LEAVES = [leaf for _, leaves in PERSON_GROUPS for leaf in leaves]
+# PeopleList is re-sent at least this often even when unchanged (it never
+# marks anyone present by itself, so a repeat is harmless).
+PEOPLE_LIST_EVERY_S = 1.0
+# Every extractor whose keys or events the daemon reads: FaceDetected is
+# ALFaceDetection's; each is subscribed under --name and unsubscribed on exit.
+EXTRACTORS = ["ALPeoplePerception", "ALGazeAnalysis", "ALFaceCharacteristics", "ALFaceDetection"]
+
+# Commands run one after another on the sequencer thread; those in ORDERING
+# also hold back the says and gestures sent after them.
+SEQUENTIAL = ("set_vocabulary", "set_language", "check_animations", "session", "tablet")
+ORDERING = ("set_language", "session")
 
 VOLUME_RANGE = (0, 100)
 SPEED_RANGE = (50, 400)
 PITCH_RANGE = (50, 200)
+
+# Reply codes (`code` of a failed reply).
+CODE_NAOQI_DOWN = "naoqi_down"
+CODE_GRAMMAR = "grammar"
+CODE_UNSUPPORTED = "unsupported"
+CODE_FAILED = "failed"
+
+TABLET_EVENT = "SarAdapt/Tablet"
+DEFAULT_TABLET_URL = "http://198.18.0.1/apps/sar-adapt/index.html"
 
 BACKOFF_FIRST = 0.5
 BACKOFF_MAX = 10.0
@@ -191,12 +247,40 @@ class Invalid(Exception):
 
 
 def to_text(s):
-    """Unicode text from a str/bytes/unicode."""
+    """Unicode text from anything (str, bytes, unicode, an exception), never
+    raising: bytes that are not UTF-8 become U+FFFD. Under Python 2 a qi
+    exception's text is a byte string that may hold any bytes, and
+    unicode(exception) would raise UnicodeDecodeError for non-ASCII ones."""
     if isinstance(s, text_type):
         return s
     if isinstance(s, bytes):
         return s.decode("utf-8", "replace")
-    return text_type(s)
+    if isinstance(s, BaseException):
+        return _exception_text(s)
+    try:
+        return text_type(s)
+    except Exception:
+        try:
+            return repr(s).decode("ascii", "replace") if PY2 else repr(s)  # novm (Python 2 branch)
+        except Exception:
+            return u"?"
+
+
+def _exception_text(e):
+    if PY2:
+        # Its arguments, each decoded as UTF-8 (str(e) of a unicode
+        # argument with non-ASCII would raise UnicodeEncodeError).
+        args = getattr(e, "args", ())
+        if args:
+            return u" ".join(to_text(a) for a in args)
+        try:
+            return str(e).decode("utf-8", "replace")  # novm (Python 2 only)
+        except Exception:
+            return text_type(type(e).__name__)
+    try:
+        return str(e)
+    except Exception:
+        return type(e).__name__
 
 
 def to_native(s):
@@ -292,12 +376,35 @@ def one_line(s, n=MAX_ERROR_CHARS):
 
 
 def qi_error_text(e):
-    """NAOqi's error text, without the Python traceback libqi appends."""
-    s = to_text(e)
-    cut = s.find(u"\n\nAt:")
-    if cut > 0:
-        s = s[:cut]
-    return one_line(s) or u"error"
+    """NAOqi's error text, without the Python traceback libqi appends; one
+    line of unicode, whatever bytes the error held (never raises)."""
+    try:
+        s = to_text(e)
+        cut = s.find(u"\n\nAt:")
+        if cut > 0:
+            s = s[:cut]
+        return one_line(s) or u"error"
+    except Exception:
+        return u"error (its text could not be read)"
+
+
+AWARENESS_STIMULI = (u"People", u"Touch", u"TabletTouch", u"Sound", u"Movement", u"NavigationMotion")
+
+
+def awareness_enable(ba, on):
+    """ALBasicAwareness.setEnabled (NAOqi 2.5 on), else the older
+    startAwareness/stopAwareness."""
+    try:
+        wait(ba.setEnabled(on, _async=True))
+    except Exception:
+        wait((ba.startAwareness if on else ba.stopAwareness)(_async=True))
+
+
+def is_grammar_error(text):
+    """NAOqi's recogniser's "A grammar named "modifiable_grammar" already
+    exists" (NuanceContext::addContext)."""
+    t = text.lower()
+    return u"modifiable_grammar" in t or (u"grammar" in t and u"already exists" in t)
 
 
 def tagged_text(text, volume, speed, pitch):
@@ -319,6 +426,8 @@ _TEXT = "text"
 _BOOL = "bool"
 _NUM = "number"
 _WORDS = "words"
+_PATHS = "paths"
+_OPTIONS = "options"
 _META = "meta"
 _OPT_TEXT = "optional text"
 
@@ -327,14 +436,17 @@ _OPT_TEXT = "optional text"
 SCHEMAS = {
     "hello": [("protocol", _INT), ("software", _TEXT)],
     "heartbeat": [("seq", _INT), ("ts", _NUM)],
-    "say": [("id", _INT), ("text", _TEXT), ("language", _TEXT), ("volume", _INT), ("speed", _INT),
-            ("pitch", _INT), ("meta", _META)],
+    "say": [("id", _INT), ("text", _TEXT), ("volume", _INT), ("speed", _INT), ("pitch", _INT),
+            ("meta", _META)],
     "animate": [("id", _INT), ("animation", _TEXT), ("kind", _TEXT), ("meta", _META)],
-    "set_vocabulary": [("id", _INT), ("language", _TEXT), ("words", _WORDS), ("word_spotting", _BOOL)],
+    "set_vocabulary": [("id", _INT), ("words", _WORDS), ("word_spotting", _BOOL)],
+    "set_language": [("id", _INT), ("language", _TEXT)],
+    "check_animations": [("id", _INT), ("paths", _PATHS)],
+    "session": [("id", _INT), ("active", _BOOL)],
     "stop_all": [("id", _INT)],
-    "tablet": [("id", _INT), ("text", _OPT_TEXT), ("image", _OPT_TEXT)],
+    "tablet": [("id", _INT), ("text", _OPT_TEXT), ("image", _OPT_TEXT), ("options", _OPTIONS)],
 }
-OPTIONAL = set(["meta", "text@tablet", "image@tablet"])
+OPTIONAL = set(["meta", "text@tablet", "image@tablet", "options@tablet"])
 
 
 def _check_text(name, v):
@@ -365,11 +477,14 @@ def _check_field(name, kind, v):
         return _check_text(name, v)
     if kind == _OPT_TEXT:
         return None if v is None else _check_text(name, v)
-    if kind == _WORDS:
+    if kind in (_WORDS, _PATHS, _OPTIONS):
+        limit = {_WORDS: MAX_WORDS, _PATHS: MAX_PATHS, _OPTIONS: MAX_OPTIONS}[kind]
+        if kind == _OPTIONS and v is None:
+            return []
         if not isinstance(v, list):
             raise Invalid("`%s` is not a list" % name)
-        if len(v) > MAX_WORDS:
-            raise Invalid("more than %d words" % MAX_WORDS)
+        if len(v) > limit:
+            raise Invalid("more than %d %s" % (limit, name))
         return [_check_text(name, w) for w in v]
     if kind == _META:
         if v is not None and not isinstance(v, dict):
@@ -401,7 +516,7 @@ def check_command(obj):
         for name, fkind in schema:
             if name not in obj:
                 if name in OPTIONAL or (name + "@" + kind) in OPTIONAL:
-                    fields[name] = None
+                    fields[name] = [] if fkind == _OPTIONS else None
                     continue
                 raise Invalid("`%s` without `%s`" % (kind, name))
             fields[name] = _check_field(name, fkind, obj[name])
@@ -521,7 +636,7 @@ class Shim(object):
             return
         self._wake()
 
-    def reply(self, cmd_id, ok, error, t0):
+    def reply(self, cmd_id, ok, error, t0, code=None, missing=None):
         elapsed = max(0.0, (monotonic() - t0) * 1000.0)
         msg = {
             "type": "reply",
@@ -530,7 +645,12 @@ class Shim(object):
             "error": None if ok else one_line(error or u"error"),
             "elapsed_ms": float(elapsed),
         }
-        log.debug("reply %s ok=%s %.0f ms %s", cmd_id, ok, elapsed, "" if ok else error)
+        if not ok:
+            msg["code"] = code or CODE_FAILED
+        if missing is not None:
+            msg["missing"] = list(missing)
+        log.debug("reply %s ok=%s %.0f ms %s", cmd_id, ok, elapsed,
+                  "" if ok else "%s: %s" % (msg["code"], msg["error"]))
         self.send_control(msg)
 
     def hello(self):
@@ -644,9 +764,9 @@ class Shim(object):
         except Invalid as e:
             self.bad += 1
             cmd_id = getattr(e, "cmd_id", None)
-            self.ratelog(logging.WARNING, "bad", "bad message from the daemon: %s", e)
+            self.ratelog(logging.WARNING, "bad", "bad message from the daemon: %s", to_text(e))
             if cmd_id is not None:
-                self.reply(cmd_id, False, "bad command: %s" % e, monotonic())
+                self.reply(cmd_id, False, u"bad command: %s" % to_text(e), monotonic(), CODE_FAILED)
             return
         if kind == "heartbeat":
             return
@@ -666,7 +786,7 @@ class Shim(object):
             self.robot.execute(kind, f, monotonic())
         except Exception as e:  # never let a command take the shim down
             log.exception("command %s %s failed", kind, f.get("id"))
-            self.reply(f["id"], False, "shim error: %s" % e, monotonic())
+            self.reply(f["id"], False, u"shim error: %s" % qi_error_text(e), monotonic())
 
     def _drain_wake(self):
         try:
@@ -734,12 +854,24 @@ class Robot(object):
         self.asr_subscribed = False
         self.people = []
         self.version = None
+        self.last_values = {}  # the last poll's values (per NAOqi connection)
+        self.people_list_sent = 0.0
         self.lost = threading.Event()
         self.pending = {}  # key -> (cmd id, t0, future or None, kind)
         self.pending_seq = 0
         self.jobs = queue.Queue()
         self.thread = None
         self.worker = None
+        # set_language / session jobs queued or running: a say or gesture
+        # waits behind them.
+        self.ordering = 0
+        self.language = None  # set by set_language, per NAOqi connection
+        self.page_shown = False
+        # The robot taken over for a session (per NAOqi connection), and
+        # what it was like before.
+        self.taken = False
+        self.saved_life = None
+        self.saved_awareness = None
 
     # -- state visible to the main thread --
 
@@ -777,6 +909,9 @@ class Robot(object):
             self.thread.join(10.0)
         with self.lock:
             if self.session is not None:
+                if self.taken:
+                    for e in self._give_back():
+                        log.warning("giving the robot back: %s", e)
                 self._unsubscribe_all()
                 self._close_session()
         self._fail_pending("the shim is stopping")
@@ -848,7 +983,8 @@ class Robot(object):
             except Exception as e:
                 log.debug("no disconnected signal: %s", e)
             names = ["ALMemory", "ALTextToSpeech", "ALAnimationPlayer", "ALSpeechRecognition",
-                     "ALTabletService", "ALSystem"] + EXTRACTORS
+                     "ALTabletService", "ALSystem", "ALBehaviorManager", "ALAutonomousLife", "ALMotion",
+                     "ALBasicAwareness"] + EXTRACTORS
             services = {}
             for name in names:
                 try:
@@ -880,6 +1016,12 @@ class Robot(object):
             self.extractors = extractors
             self.asr_subscribed = asr_subscribed
             self.people = []
+            self.language = None
+            self.page_shown = False
+            self.last_values = {}
+            self.taken = False
+            self.saved_life = None
+            self.saved_awareness = None
         log.info("connected to NAOqi %s at %s: %d events, %d extractors, speech recognition %s, tablet %s",
                  version or "(unknown version)", self.opts.qi_url, len(subscribers), len(extractors),
                  "subscribed" if asr_subscribed else "not subscribed",
@@ -887,6 +1029,17 @@ class Robot(object):
 
     def _on_disconnected(self, *args):
         self.lost.set()
+
+    def _drop_stale(self, service, proxy):
+        """A subscription under our name left by a shim that died without
+        unsubscribing (NAOqi keeps it; a stale recogniser subscription is
+        what makes setVocabulary fail with "modifiable_grammar already
+        exists"): unsubscribed before we subscribe."""
+        try:
+            wait(proxy.unsubscribe(to_native(self.opts.name), _async=True), 3000)
+        except Exception:
+            return  # the usual case: there was none
+        log.info("%s: removed a stale subscription %s left by an earlier run", service, self.opts.name)
 
     def _subscribe_all(self, services):
         mem = services["ALMemory"]
@@ -899,6 +1052,7 @@ class Robot(object):
             if not hasattr(proxy, "subscribe"):
                 log.info("%s has no subscribe(): not subscribed", ext)
                 continue
+            self._drop_stale(ext, proxy)
             try:
                 wait(proxy.subscribe(name, _async=True))
                 extractors.append((ext, proxy))
@@ -906,6 +1060,7 @@ class Robot(object):
                 log.warning("%s.subscribe(%s) failed: %s", ext, self.opts.name, qi_error_text(e))
         asr = services.get("ALSpeechRecognition")
         if asr is not None:
+            self._drop_stale("ALSpeechRecognition", asr)
             try:
                 wait(asr.subscribe(name, _async=True))
                 asr_subscribed = True
@@ -1032,23 +1187,41 @@ class Robot(object):
                               len(values) if isinstance(values, (list, tuple)) else -1, len(keys))
             return
         new_people = people
+        current = {}
         for key, value in zip(keys, values):
             if value is None:
                 continue
             try:
-                v = plain(value)
+                current[key] = plain(value)
             except Invalid as e:
-                self.shim.ratelog(logging.DEBUG, "invalid_value", "skipped %s: %s", key, e)
-                continue
-            if key == PEOPLE_LIST:
-                if not isinstance(v, list):
-                    continue
-                ids = [p for p in v if isinstance(p, integer_types) and not isinstance(p, bool) and p >= 0]
-                new_people = ids[:MAX_PEOPLE]
-            self.shim.send_event(key, v)
+                self.shim.ratelog(logging.DEBUG, "invalid_value", "skipped %s: %s", key, to_text(e))
+        now = monotonic()
+        v = current.get(PEOPLE_LIST)
+        if isinstance(v, list):
+            ids = [p for p in v if isinstance(p, integer_types) and not isinstance(p, bool) and p >= 0]
+            new_people = ids[:MAX_PEOPLE]
+            if v != self.last_values.get(PEOPLE_LIST) or now - self.people_list_sent >= PEOPLE_LIST_EVERY_S:
+                self.people_list_sent = now
+                self.shim.send_event(PEOPLE_LIST, v)
+        for key, value in self.fresh_values(people, current):
+            self.shim.send_event(key, value)
+        self.last_values = current
         with self.lock:
             if self.session is not None:
                 self.people = new_people
+
+    def fresh_values(self, people, current):
+        """The (key, value) pairs of `current` worth sending: per person and
+        extractor group, all of a group's values when one of them changed
+        since the last poll, none otherwise (see PERSON_GROUPS)."""
+        out = []
+        for pid in people:
+            base = "PeoplePerception/Person/%d/" % pid
+            for _, leaves in PERSON_GROUPS:
+                group = [(base + leaf) for leaf in leaves if (base + leaf) in current]
+                if any(current[k] != self.last_values.get(k) for k in group):
+                    out.extend((k, current[k]) for k in group)
+        return out
 
     # -- commands (called from the main thread) --
 
@@ -1087,55 +1260,66 @@ class Robot(object):
             return
         self.shim.reply(cmd_id, True, None, t0)
 
-    def _answer(self, key, ok, error):
+    def _answer(self, key, ok, error, code=None, missing=None):
         with self.lock:
             entry = self.pending.pop(key, None)
         if entry is not None:
-            self.shim.reply(entry[0], ok, error, entry[1])
+            self.shim.reply(entry[0], ok, error, entry[1], code, missing)
 
-    def _fail_pending(self, why):
+    def _fail_pending(self, why, code=CODE_NAOQI_DOWN):
         with self.lock:
             entries = list(self.pending.items())
             self.pending = {}
         for _, (cmd_id, t0, _fut, _kind) in entries:
-            self.shim.reply(cmd_id, False, why, t0)
+            self.shim.reply(cmd_id, False, why, t0, code)
 
     def execute(self, kind, f, t0):
         cmd_id = f["id"]
         if kind == "tablet" and self.connected() and not self.has_tablet():
-            self.shim.reply(cmd_id, False, "unsupported", t0)
+            self.shim.reply(cmd_id, False, "unsupported", t0, CODE_UNSUPPORTED)
             return
         if not self.connected():
-            self.shim.reply(cmd_id, False, "NAOqi not connected", t0)
+            self.shim.reply(cmd_id, False, "NAOqi not connected", t0, CODE_NAOQI_DOWN)
             return
         key = self._track(cmd_id, t0, kind)
         try:
-            if kind == "say":
+            if kind in ("say", "animate") and self._ordering_pending():
+                # A say or gesture after set_language or session runs after
+                # them (in the language set, on a robot taken over).
+                self.jobs.put((kind, key, f))
+            elif kind == "say":
                 self._say(key, f)
             elif kind == "animate":
                 self._animate(key, f)
             elif kind == "stop_all":
                 self._stop_all(key)
-            elif kind in ("set_vocabulary", "tablet"):
+            elif kind in SEQUENTIAL:
+                if kind in ORDERING:
+                    with self.lock:
+                        self.ordering += 1
                 self.jobs.put((kind, key, f))
             else:
                 self._answer(key, False, "unknown command type `%s`" % kind)
         except Exception as e:
+            # qi_error_text never raises, so this command gets exactly this
+            # one reply (and is no longer pending).
             self._answer(key, False, qi_error_text(e))
             if not self._session_ok():
                 self.lost.set()
 
+    def _ordering_pending(self):
+        with self.lock:
+            return self.ordering > 0
+
     def _say(self, key, f):
         tts = self.service("ALTextToSpeech")
         if tts is None:
-            self._answer(key, False, "ALTextToSpeech not available")
+            self._answer(key, False, "ALTextToSpeech not available", CODE_UNSUPPORTED)
             return
+        # In the language set once per session (set_language): say(text,
+        # language) would switch the voice for every utterance.
         text = tagged_text(f["text"], f["volume"], f["speed"], f["pitch"])
-        if f["language"]:
-            fut = tts.say(to_native(text), to_native(f["language"]), _async=True)
-        else:
-            fut = tts.say(to_native(text), _async=True)
-        self._attach(key, fut)
+        self._attach(key, tts.say(to_native(text), _async=True))
 
     def _animate(self, key, f):
         player = self.service("ALAnimationPlayer")
@@ -1183,56 +1367,279 @@ class Robot(object):
                 return
             kind, key, f = job
             try:
-                if kind == "set_vocabulary":
+                if kind == "say":
+                    self._say(key, f)
+                elif kind == "animate":
+                    self._animate(key, f)
+                elif kind == "set_vocabulary":
                     self._set_vocabulary(key, f)
+                elif kind == "set_language":
+                    self._set_language(key, f)
+                elif kind == "check_animations":
+                    self._check_animations(key, f)
+                elif kind == "session":
+                    self._session(key, f)
                 else:
                     self._tablet(key, f)
             except Exception as e:
                 self._answer(key, False, qi_error_text(e))
+            finally:
+                if kind in ORDERING:
+                    with self.lock:
+                        self.ordering = max(0, self.ordering - 1)
 
     def _set_vocabulary(self, key, f):
         asr = self.service("ALSpeechRecognition")
         if asr is None:
-            self._answer(key, False, "ALSpeechRecognition not available")
+            self._answer(key, False, "ALSpeechRecognition not available", CODE_UNSUPPORTED)
             return
         errors = []
-        steps = [
-            ("pause(True)", lambda: asr.pause(True, _async=True)),
-            ("setLanguage", lambda: asr.setLanguage(to_native(f["language"]), _async=True)),
-            ("setVocabulary", lambda: asr.setVocabulary([to_native(w) for w in f["words"]],
-                                                        bool(f["word_spotting"]), _async=True)),
-        ]
-        for name, call in steps:
-            try:
-                wait(call())
-            except Exception as e:
-                errors.append("%s: %s" % (name, qi_error_text(e)))
-        # Always resume the engine, even after an error.
+        code = None
+        words = [to_native(w) for w in f["words"]]
+        spotting = bool(f["word_spotting"])
         try:
-            wait(asr.pause(False, _async=True))
-        except Exception as e:
-            errors.append("pause(False): %s" % qi_error_text(e))
+            try:
+                wait(asr.pause(True, _async=True))
+            except Exception as e:
+                errors.append(u"pause(True): %s" % qi_error_text(e))
+            try:
+                wait(asr.setVocabulary(words, spotting, _async=True))
+            except Exception as e:
+                text = qi_error_text(e)
+                if not is_grammar_error(text):
+                    errors.append(u"setVocabulary: %s" % text)
+                else:
+                    error = self._grammar_workaround(asr, words, spotting, text)
+                    if error:
+                        errors.append(error)
+                        code = CODE_GRAMMAR
+        finally:
+            # Always resume the engine, whatever happened above.
+            try:
+                wait(asr.pause(False, _async=True))
+            except Exception as e:
+                errors.append(u"pause(False): %s" % qi_error_text(e))
         if errors:
-            self._answer(key, False, "; ".join(errors))
+            self._answer(key, False, u"; ".join(errors), code)
         else:
             self._answer(key, True, None)
 
-    def _tablet(self, key, f):
-        tablet = self.service("ALTabletService")
-        if tablet is None:
-            self._answer(key, False, "unsupported")
+    def _grammar_workaround(self, asr, words, spotting, first_error):
+        """NAOqi's recogniser refuses a vocabulary with "A grammar named
+        modifiable_grammar already exists" after repeated setVocabulary
+        calls; switching its language away and back clears its grammars.
+        Returns None when the vocabulary is in place after it, else the
+        error text (the reply's code is then `grammar`)."""
+        with self.lock:
+            language = self.language
+        try:
+            if not language:
+                language = to_text(wait(asr.getLanguage(_async=True)))
+            other = u"English" if language != u"English" else u"Italian"
+            try:
+                available = [to_text(x) for x in wait(asr.getAvailableLanguages(_async=True)) or []]
+                choices = [x for x in available if x != language]
+                if choices and other not in choices:
+                    other = choices[0]
+            except Exception:
+                pass
+            self.shim.ratelog(logging.WARNING, "grammar", "setVocabulary: %s; switching the recogniser to %s "
+                              "and back to %s", first_error, other, language)
+            wait(asr.setLanguage(to_native(other), _async=True))
+            wait(asr.setLanguage(to_native(language), _async=True))
+            wait(asr.setVocabulary(words, spotting, _async=True))
+        except Exception as e:
+            text = qi_error_text(e)
+            log.error("the recogniser cannot take the vocabulary even after switching its language "
+                      "away and back: %s", text)
+            return u"grammar: setVocabulary failed (%s), and again after switching the language away " \
+                   u"and back (%s): the recogniser is not listening for this vocabulary" % (first_error, text)
+        log.info("the vocabulary is in place after switching the recogniser's language away and back")
+        return None
+
+    def _set_language(self, key, f):
+        """ALTextToSpeech's and ALSpeechRecognition's language, once per
+        session (and after a resume): the recogniser paused around it."""
+        language = f["language"]
+        tts = self.service("ALTextToSpeech")
+        asr = self.service("ALSpeechRecognition")
+        errors = []
+        try:
+            wait(tts.setLanguage(to_native(language), _async=True))
+        except Exception as e:
+            errors.append("ALTextToSpeech.setLanguage: %s" % qi_error_text(e))
+        if asr is not None:
+            try:
+                wait(asr.pause(True, _async=True))
+                wait(asr.setLanguage(to_native(language), _async=True))
+            except Exception as e:
+                errors.append("ALSpeechRecognition.setLanguage: %s" % qi_error_text(e))
+            finally:
+                try:
+                    wait(asr.pause(False, _async=True))
+                except Exception as e:
+                    errors.append("pause(False): %s" % qi_error_text(e))
+        if errors:
+            self._answer(key, False, "; ".join(errors))
             return
-        if f["image"]:
-            wait(tablet.showImage(to_native(f["image"]), _async=True))
-        if f["text"]:
-            js = ("(function(){var d=document.getElementById('sar-adapt');"
-                  "if(!d){d=document.createElement('pre');d.id='sar-adapt';"
-                  "d.style.fontSize='40px';d.style.whiteSpace='pre-wrap';document.body.appendChild(d);}"
-                  "d.textContent=%s;})();" % json.dumps(f["text"]))
-            wait(tablet.showWebview(_async=True))
-            wait(tablet.executeJS(to_native(js), _async=True))
-        if not f["image"] and not f["text"]:
-            wait(tablet.hideWebview(_async=True))
+        with self.lock:
+            self.language = language
+        log.info("language: %s", language)
+        self._answer(key, True, None)
+
+    def _check_animations(self, key, f):
+        """Which of the paths ALBehaviorManager does not have installed."""
+        bm = self.service("ALBehaviorManager")
+        if bm is None:
+            self._answer(key, False, "ALBehaviorManager not available", CODE_UNSUPPORTED)
+            return
+        missing = []
+        for path in f["paths"]:
+            try:
+                installed = bool(wait(bm.isBehaviorInstalled(to_native(path), _async=True)))
+            except Exception as e:
+                if not self._session_ok():
+                    raise
+                self.shim.ratelog(logging.WARNING, "installed", "isBehaviorInstalled(%s) failed: %s",
+                                  one_line(path, 200), qi_error_text(e))
+                installed = False
+            if not installed:
+                missing.append(path)
+        if missing:
+            log.warning("%d of %d animations are not installed: %s", len(missing), len(f["paths"]),
+                        ", ".join(one_line(m, 200) for m in missing))
+        self._answer(key, True, None, missing=missing)
+
+    def _session(self, key, f):
+        errors = self._take_robot() if f["active"] else self._give_back()
+        if errors:
+            self._answer(key, False, u"; ".join(errors))
+        else:
+            self._answer(key, True, None)
+
+    # -- owning the robot for a session (Autonomous Life, awareness) --
+
+    def _take_robot(self):
+        """For a session the system owns the robot: Autonomous Life as
+        --autonomous-life says (disabled: no launchpad focusing activities,
+        no ALDialog holding the recogniser and talking), the robot woken if
+        disabling life put it to rest, and basic awareness keeping the head
+        on the person (--basic-awareness). What it found is kept, to give
+        back after the session and when the shim exits."""
+        if self.opts.autonomous_life == "leave":
+            with self.lock:
+                self.taken = True
+            return []
+        errors = []
+        life = self.service("ALAutonomousLife")
+        with self.lock:
+            first = not self.taken
+            self.taken = True
+        if life is None:
+            self.shim.ratelog(logging.INFO, "nolife", "no ALAutonomousLife on this robot: nothing to disable")
+        else:
+            try:
+                state = to_text(wait(life.getState(_async=True)))
+                if first:
+                    with self.lock:
+                        self.saved_life = state
+                if state != u"disabled":
+                    wait(life.setState(to_native(u"disabled"), _async=True))
+                    log.info("Autonomous Life: %s -> disabled for the session", state)
+            except Exception as e:
+                errors.append(u"ALAutonomousLife.setState(disabled): %s" % qi_error_text(e))
+        motion = self.service("ALMotion")
+        if motion is not None:
+            try:
+                if not wait(motion.robotIsWakeUp(_async=True)):
+                    wait(motion.wakeUp(_async=True), 30000)
+                    log.info("ALMotion.wakeUp: the robot was resting")
+            except Exception as e:
+                errors.append(u"ALMotion.wakeUp: %s" % qi_error_text(e))
+        if self.opts.basic_awareness == "head":
+            errors.extend(self._awareness_on())
+        return errors
+
+    def _awareness_on(self):
+        """ALBasicAwareness on the person in front: FullyEngaged (it stays
+        with the engaged person), head only (the base does not turn), and
+        people as the only stimulus (a noise or a movement behind does not
+        turn the head away); the settings it had are kept to give back."""
+        ba = self.service("ALBasicAwareness")
+        if ba is None:
+            return [u"ALBasicAwareness not available: the head will not follow the person"]
+        errors = []
+        try:
+            with self.lock:
+                have = self.saved_awareness is not None
+            if not have:
+                saved = {"engagement": to_text(wait(ba.getEngagementMode(_async=True))),
+                         "tracking": to_text(wait(ba.getTrackingMode(_async=True))),
+                         "stimuli": {}}
+                for st in AWARENESS_STIMULI:
+                    saved["stimuli"][st] = bool(wait(ba.isStimulusDetectionEnabled(to_native(st), _async=True)))
+                with self.lock:
+                    self.saved_awareness = saved
+            wait(ba.setEngagementMode(to_native(u"FullyEngaged"), _async=True))
+            wait(ba.setTrackingMode(to_native(u"Head"), _async=True))
+            for st in AWARENESS_STIMULI:
+                wait(ba.setStimulusDetectionEnabled(to_native(st), st == u"People", _async=True))
+            awareness_enable(ba, True)
+        except Exception as e:
+            errors.append(u"ALBasicAwareness: %s" % qi_error_text(e))
+        return errors
+
+    def _give_back(self):
+        """The robot as it was before the session: basic awareness settings,
+        then Autonomous Life's state (interactive cannot be set by hand, as
+        NAOqi documents: it comes back as solitary)."""
+        with self.lock:
+            taken, self.taken = self.taken, False
+            saved_life, self.saved_life = self.saved_life, None
+            saved_aw, self.saved_awareness = self.saved_awareness, None
+        if not taken or self.opts.autonomous_life == "leave":
+            return []
+        errors = []
+        ba = self.service("ALBasicAwareness")
+        if ba is not None and saved_aw is not None:
+            try:
+                awareness_enable(ba, False)
+                wait(ba.setEngagementMode(to_native(saved_aw["engagement"]), _async=True))
+                wait(ba.setTrackingMode(to_native(saved_aw["tracking"]), _async=True))
+                for st, on in sorted(saved_aw["stimuli"].items()):
+                    wait(ba.setStimulusDetectionEnabled(to_native(st), on, _async=True))
+            except Exception as e:
+                errors.append(u"ALBasicAwareness: %s" % qi_error_text(e))
+        life = self.service("ALAutonomousLife")
+        if life is not None and saved_life and saved_life != u"disabled":
+            target = u"solitary" if saved_life == u"interactive" else saved_life
+            try:
+                wait(life.setState(to_native(target), _async=True))
+                log.info("Autonomous Life: back to %s", target)
+            except Exception as e:
+                errors.append(u"ALAutonomousLife.setState(%s): %s" % (target, qi_error_text(e)))
+        return errors
+
+    def _tablet(self, key, f):
+        """The project's page (showWebview(url), once per NAOqi connection)
+        gets {text, image, options} as a JSON string through ALMemory."""
+        tablet = self.service("ALTabletService")
+        mem = self.service("ALMemory")
+        if tablet is None:
+            self._answer(key, False, "unsupported", CODE_UNSUPPORTED)
+            return
+        with self.lock:
+            shown = self.page_shown
+        if not shown:
+            url = to_native(self.opts.tablet_url)
+            if wait(tablet.showWebview(url, _async=True)) is False:
+                self._answer(key, False, "showWebview(%s) returned false" % self.opts.tablet_url)
+                return
+            with self.lock:
+                self.page_shown = True
+        page = json.dumps({"text": f["text"], "image": f["image"], "options": f["options"]},
+                          ensure_ascii=True, sort_keys=True)
+        wait(mem.raiseEvent(to_native(TABLET_EVENT), to_native(page), _async=True))
         self._answer(key, True, None)
 
 
@@ -1296,6 +1703,27 @@ def parse_args(argv):
                    help="log level [SAR_SHIM_LOG_LEVEL] (default info); logs go to stderr")
     p.add_argument("--event", action="append", default=[], metavar="KEY",
                    help="one more ALMemory event to forward (repeatable)")
+    p.add_argument("--autonomous-life", default=env("SAR_SHIM_AUTONOMOUS_LIFE") or "disabled",
+                   choices=["disabled", "leave"],
+                   help="during a session: `disabled` sets Autonomous Life to disabled (waking the robot "
+                        "if that rests it) and gives the previous state back after the session and at "
+                        "exit; `leave` touches neither it nor basic awareness [SAR_SHIM_AUTONOMOUS_LIFE] "
+                        "(default %(default)s)")
+    p.add_argument("--basic-awareness", default=env("SAR_SHIM_BASIC_AWARENESS") or "head",
+                   choices=["head", "off"],
+                   help="during a session with Autonomous Life disabled: `head` keeps the head on the "
+                        "person (FullyEngaged, head tracking, people as the only stimulus), `off` leaves "
+                        "basic awareness off [SAR_SHIM_BASIC_AWARENESS] (default %(default)s)")
+    p.add_argument("--tablet-url", default=env("SAR_SHIM_TABLET_URL") or DEFAULT_TABLET_URL,
+                   help="the project's tablet page, shown with ALTabletService.showWebview "
+                        "[SAR_SHIM_TABLET_URL] (default %(default)s)")
+    p.add_argument("--preflight", action="store_true",
+                   help="check whether this robot can run a session and exit (one JSON line per check on "
+                        "stdout; `sar-adapt preflight` runs it)")
+    p.add_argument("--preflight-animation", action="append", default=[], metavar="PATH",
+                   help="with --preflight: an animation to check (repeatable)")
+    p.add_argument("--preflight-language", action="append", default=[], metavar="LANGUAGE",
+                   help="with --preflight: a language a session needs (repeatable; default Italian and English)")
     p.add_argument("--version", action="version", version="sar_shim " + VERSION)
     opts = p.parse_args(argv)
     if not (0.5 <= opts.poll_hz <= 100):
@@ -1316,6 +1744,213 @@ def parse_args(argv):
     return opts
 
 
+# ---- preflight ------------------------------------------------------------------
+
+PIP_HINT = ("NAOqi 2.5 (Python 2.7): pip install --user pyzmq==19.0.2 msgpack==0.6.2; "
+            "Python 3: pip install --user pyzmq msgpack")
+REQUIRED_SERVICES = ["ALMemory", "ALTextToSpeech", "ALAnimationPlayer", "ALSpeechRecognition"]
+LANGUAGES = ["Italian", "English"]
+
+
+class Preflight(object):
+    """`--preflight`: whether this robot can run a session, one JSON line per
+    check on stdout ({"check", "status": ok|warn|fail, "detail", "fix"}),
+    which `sar-adapt preflight` prints. A `fail` blocks a session."""
+
+    def __init__(self, opts):
+        self.opts = opts
+        self.failed = 0
+
+    def out(self, check, status, detail, fix=u""):
+        if status == "fail":
+            self.failed += 1
+        line = json.dumps({"check": check, "status": status, "detail": to_text(detail), "fix": to_text(fix)},
+                          sort_keys=True)
+        sys.stdout.write(line + "\n")
+        sys.stdout.flush()
+
+    def run(self):
+        import platform
+        self.out("python", "ok", u"Python %s (%s)" % (platform.python_version(), sys.executable))
+        if msgpack is None:
+            self.out("msgpack", "fail", u"msgpack is not importable", PIP_HINT)
+        else:
+            v = getattr(msgpack, "version", None)
+            self.out("msgpack", "ok", u"msgpack %s" % (".".join(str(x) for x in v) if v else "(unknown version)"))
+        if zmq is None:
+            self.out("pyzmq", "fail", u"pyzmq is not importable", PIP_HINT)
+        else:
+            self.out("pyzmq", "ok", u"pyzmq %s (libzmq %s)" % (zmq.__version__, zmq.zmq_version()))
+        if qi is None:
+            self.out("qi", "fail", u"NAOqi's qi module is not importable by %s" % sys.executable,
+                     u"run it with NAOqi's Python: on NAOqi 2.5 Python 2.7 with "
+                     u"PYTHONPATH=/opt/aldebaran/lib/python2.7/site-packages (install.sh finds it); "
+                     u"elsewhere pip install qi")
+            self.out("naoqi", "fail", u"not tried: no qi module", u"see the qi check")
+            return 1
+        session = self.connect()
+        if session is None:
+            return 1
+        try:
+            self.checks(session)
+        finally:
+            try:
+                session.close()
+            except Exception:
+                pass
+        return 1 if self.failed else 0
+
+    def connect(self):
+        opts = self.opts
+        result = {}
+
+        def attempt():
+            try:
+                s = qi.Session()
+                if opts.user:
+                    s.setClientAuthenticatorFactory(
+                        AuthenticatorFactory(to_native(opts.user), to_native(opts.password or "")))
+                s.connect(to_native(opts.qi_url))
+                result["session"] = s
+            except Exception as e:
+                result["error"] = qi_error_text(e)
+
+        t = threading.Thread(target=attempt)
+        t.daemon = True
+        t.start()
+        t.join(15.0)
+        fix = (u"is NAOqi running (`nao status`)? NAOqi 2.5 listens on tcp://127.0.0.1:9559; NAOqi 2.9 "
+               u"wants --qi-url tcps://127.0.0.1:9503 --user nao --password-file FILE")
+        if "session" not in result:
+            self.out("naoqi", "fail", u"cannot connect to NAOqi at %s: %s" % (
+                opts.qi_url, result.get("error", u"no answer within 15 s")), fix)
+            return None
+        s = result["session"]
+        version = u"(unknown version)"
+        try:
+            version = to_text(s.service(to_native("ALSystem")).systemVersion())
+        except Exception:
+            pass
+        self.out("naoqi", "ok", u"NAOqi %s at %s%s" % (version, opts.qi_url,
+                                                      u" as %s" % opts.user if opts.user else u""))
+        return s
+
+    def checks(self, session):
+        opts = self.opts
+
+        def service(name):
+            try:
+                return session.service(to_native(name))
+            except Exception:
+                return None
+
+        missing = [n for n in REQUIRED_SERVICES if service(n) is None]
+        if missing:
+            self.out("services", "fail", u"missing: %s" % u", ".join(missing),
+                     u"NAOqi is not fully started (wait, or `nao restart`)")
+        else:
+            self.out("services", "ok", u"%s" % u", ".join(REQUIRED_SERVICES))
+        need = set(opts.preflight_language or LANGUAGES)
+        for check, name in (("tts_languages", "ALTextToSpeech"), ("asr_languages", "ALSpeechRecognition")):
+            svc = service(name)
+            if svc is None:
+                self.out(check, "fail", u"no %s" % name, u"see the services check")
+                continue
+            try:
+                have = [to_text(x) for x in svc.getAvailableLanguages()]
+            except Exception as e:
+                self.out(check, "fail", u"%s.getAvailableLanguages: %s" % (name, qi_error_text(e)), u"")
+                continue
+            absent = [l for l in LANGUAGES if l not in have]
+            blocking = [l for l in absent if l in need]
+            detail = u"%s installed: %s" % (name, u", ".join(have) or u"none")
+            if blocking:
+                self.out(check, "fail", u"%s; missing %s (the session's)" % (detail, u", ".join(blocking)),
+                         u"install the %s language pack for NAOqi (Choregraphe or the robot's web page)"
+                         % u", ".join(blocking))
+            elif absent:
+                self.out(check, "warn", u"%s; missing %s" % (detail, u", ".join(absent)),
+                         u"needed only for sessions in %s" % u", ".join(absent))
+            else:
+                self.out(check, "ok", detail)
+        absent = [e for e in EXTRACTORS if service(e) is None]
+        if absent:
+            self.out("extractors", "fail", u"missing: %s (gaze, smile and presence need them)" % u", ".join(absent),
+                     u"these ship with NAOqi: check the robot's NAOqi installation")
+        else:
+            self.out("extractors", "ok", u", ".join(EXTRACTORS))
+        paths = opts.preflight_animation or []
+        bm = service("ALBehaviorManager")
+        if bm is None:
+            self.out("animations", "warn", u"no ALBehaviorManager: %d animations not checked" % len(paths),
+                     u"the daemon will send them unchecked")
+        elif paths:
+            gone = []
+            for p in paths:
+                try:
+                    if not bm.isBehaviorInstalled(to_native(p)):
+                        gone.append(p)
+                except Exception:
+                    gone.append(p)
+            if gone:
+                self.out("animations", "warn", u"%d of %d animations of both personalities are not installed: %s"
+                         % (len(gone), len(paths), u", ".join(gone)),
+                         u"a fallback gesture runs instead; to have them, install Pepper's standard "
+                         u"animation library or change the personality files")
+            else:
+                self.out("animations", "ok", u"all %d animations of both personalities installed" % len(paths))
+        else:
+            self.out("animations", "warn", u"no animation paths given", u"sar-adapt preflight passes them")
+        tablet = service("ALTabletService")
+        if tablet is None:
+            self.out("tablet", "warn", u"no ALTabletService: sessions run without the tablet",
+                     u"NAOqi 2.5 Pepper: check the tablet is on and connected")
+        else:
+            self.tablet_page()
+        life = service("ALAutonomousLife")
+        if life is None:
+            self.out("autonomous_life", "ok", u"no ALAutonomousLife on this robot")
+        else:
+            try:
+                state = to_text(life.getState())
+            except Exception as e:
+                state = u"unknown (%s)" % qi_error_text(e)
+            if opts.autonomous_life == "disabled":
+                self.out("autonomous_life", "ok", u"state %s; the shim disables it for each session and gives "
+                         u"it back after" % state)
+            elif state in (u"solitary", u"interactive"):
+                self.out("autonomous_life", "warn", u"state %s and --autonomous-life leave: its ALDialog holds "
+                         u"the recogniser and its launchpad may start activities during a session" % state,
+                         u"use --autonomous-life disabled (the default)")
+            else:
+                self.out("autonomous_life", "ok", u"state %s (left as it is)" % state)
+        if service("ALBasicAwareness") is None or service("ALMotion") is None:
+            self.out("awareness", "warn", u"no ALBasicAwareness or ALMotion: the head will not follow the person",
+                     u"check the robot's NAOqi installation")
+        else:
+            self.out("awareness", "ok", u"ALBasicAwareness and ALMotion present")
+
+    def tablet_page(self):
+        url = self.opts.tablet_url
+        try:
+            try:
+                from urllib.request import urlopen  # novm (Python 3)
+            except ImportError:
+                from urllib2 import urlopen  # novm (Python 2)
+            body = urlopen(url, timeout=5).read()
+            ok = b"sar-tablet.js" in body
+        except Exception as e:
+            self.out("tablet", "warn", u"the tablet page %s does not load: %s" % (url, to_text(e)),
+                     u"install.sh puts it in ~nao/.local/share/PackageManager/apps/sar-adapt/ (served at "
+                     u"http://198.18.0.1/apps/sar-adapt/); or give --tablet-url")
+            return
+        if ok:
+            self.out("tablet", "ok", u"ALTabletService; the page %s is served" % url)
+        else:
+            self.out("tablet", "warn", u"%s answers but is not the sar-adapt page" % url,
+                     u"reinstall the bundle (install.sh) or fix --tablet-url")
+
+
 def main(argv=None):
     opts = parse_args(sys.argv[1:] if argv is None else argv)
     logging.basicConfig(
@@ -1323,6 +1958,8 @@ def main(argv=None):
         format="%(asctime)s %(levelname)s sar_shim: %(message)s",
         stream=sys.stderr,
     )
+    if opts.preflight:
+        return Preflight(opts).run()
     missing = [name for name, mod in (("msgpack", msgpack), ("zmq (pyzmq)", zmq)) if mod is None]
     if missing:
         log.error("missing Python modules: %s; install them with `pip install --user` "

@@ -16,6 +16,7 @@ mod fit;
 mod inspect;
 mod ope;
 mod out;
+mod preflight;
 mod report;
 mod run;
 mod sim;
@@ -102,6 +103,8 @@ pub enum Command {
     Sim(sim::Args),
     /// Calibrate where the person looks, once per robot (takes the daemon's place while it runs).
     Calibrate(calibrate::Args),
+    /// Check, on the robot, whether it can run a session (NAOqi, languages, animations, tablet, daemon).
+    Preflight(preflight::Args),
 }
 
 /// Parses the arguments, runs the subcommand and returns the exit code.
@@ -128,6 +131,7 @@ pub fn main() -> i32 {
         Command::Report(a) => report::run(a),
         Command::Sim(a) => sim::run(a),
         Command::Calibrate(a) => calibrate::run(a),
+        Command::Preflight(a) => preflight::run(a),
     };
     match result {
         Ok(()) => 0,

@@ -52,6 +52,10 @@ pub struct Args {
     /// Fault: NAOqi dies SHARE (0..1) into the Nth utterance of STAGE and is back SECONDS (scaled) later.
     #[arg(long, value_name = "STAGE[:N][@SHARE][/SECONDS]")]
     naoqi_down: Option<String>,
+    /// An animation path this simulated robot does not have (repeatable):
+    /// the shim's check reports it, and running it fails as on NAOqi.
+    #[arg(long = "missing-animation", value_name = "PATH")]
+    missing_animations: Vec<String>,
 }
 
 fn signs(s: &str) -> Result<sim::GazeSigns, String> {
@@ -99,18 +103,20 @@ pub fn run(a: Args) -> Outcome {
                 .map_err(|e| Failure::Input(format!("--naoqi-down: {e}")))?,
         },
         utterances: a.utterances,
+        missing_animations: a.missing_animations,
     };
     opts.check().map_err(Failure::Input)?;
     super::init_logging(if opts.transcript { "warn" } else { "info" });
     let s = sim::run(opts).map_err(Failure::Runtime)?;
     eprintln!(
-        "sar-adapt sim: stopped ({}): {} commands, {} replies, {} malformed, {} questions, {} sessions",
+        "sar-adapt sim: stopped ({}): {} commands, {} replies, {} malformed, {} questions, {} sessions, {} missing animations run",
         s.reason,
         s.commands,
         s.replies,
         s.malformed,
         s.truths.len(),
-        s.counters.goodbyes
+        s.counters.goodbyes,
+        s.counters.missing_animations_run
     );
     Ok(())
 }

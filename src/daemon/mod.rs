@@ -47,6 +47,7 @@ use crate::session::Record;
 use crate::wire::{self, DaemonMessage, ReplyCode, ShimMessage, PROTOCOL_VERSION};
 use link::{Link, LinkCounters};
 use log::{error, info, warn};
+use std::collections::BTreeSet;
 use std::path::PathBuf;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use tokio::signal::unix::{signal, SignalKind};
@@ -202,9 +203,39 @@ fn caregiver_text(v: &rmpv::Value) -> Option<String> {
 /// and the recipe (loaded at start and on SIGHUP).
 pub struct Assets {
     engagement: EngagementParams,
+    /// The profiles the game renders with: the loaded ones, less the
+    /// animations this robot lacks ([`Assets::without`]).
     personalities: Vec<(Personality, PersonalityProfile)>,
+    /// The profiles as loaded.
+    loaded: Vec<(Personality, PersonalityProfile)>,
     recipe: Recipe,
 }
+
+impl Assets {
+    /// Every animation path of both personalities (what `check_animations` asks).
+    fn animation_paths(&self) -> Vec<String> {
+        let mut all = BTreeSet::new();
+        for (_, p) in &self.loaded {
+            all.extend(p.animation_paths());
+        }
+        all.into_iter().collect()
+    }
+
+    /// Renders from now on without the animations in `missing`.
+    fn without(&mut self, missing: &BTreeSet<String>) {
+        self.personalities = self
+            .loaded
+            .iter()
+            .map(|(k, p)| (*k, p.without_animations(missing)))
+            .collect();
+    }
+}
+
+/// Command ids the shell uses itself (`check_animations`), far from the
+/// game's (which count from 1 per session).
+const SHELL_IDS: u64 = 1 << 48;
+/// How long a session start waits for the animation check's reply.
+const ANIMATION_CHECK_WAIT: Duration = Duration::from_secs(3);
 
 /// Loads the personalities and the recipe: from `daemon.assets_dir` when
 /// set (`personalities/<name>.toml`, `recipes/<id>.toml`), else the ones
@@ -237,9 +268,16 @@ fn load_assets(cfg: &Config) -> Result<Assets, String> {
     .map_err(|e| e.to_string())?;
     Ok(Assets {
         engagement,
+        loaded: personalities.clone(),
         personalities,
         recipe,
     })
+}
+
+/// Every animation path of both personalities the daemon would load with
+/// `cfg` (what it asks the shim to check after every hello).
+pub fn animation_paths(cfg: &Config) -> Result<Vec<String>, String> {
+    Ok(load_assets(cfg)?.animation_paths())
 }
 
 fn secs(s: f64, scale: f64) -> Duration {
@@ -247,10 +285,7 @@ fn secs(s: f64, scale: f64) -> Duration {
 }
 
 /// The two endpoints the daemon binds, from the config (defaults in `runtime`).
-pub(crate) fn endpoints(
-    cfg: &Config,
-    runtime: &std::path::Path,
-) -> Result<(Endpoint, Endpoint), String> {
+pub fn endpoints(cfg: &Config, runtime: &std::path::Path) -> Result<(Endpoint, Endpoint), String> {
     let ev = if cfg.endpoints.events.is_empty() {
         config::default_endpoint(runtime, "events")
     } else {
@@ -339,6 +374,12 @@ struct Shell {
     personality: Personality,
     stop_reason: Option<&'static str>,
     logs: PeerLogs,
+    /// The animation check in flight: its id and when it was sent.
+    animation_check: Option<(u64, Duration)>,
+    next_shell_id: u64,
+    /// Animations the robot lacks (its last check), and those logged so far.
+    missing_animations: BTreeSet<String>,
+    logged_missing: BTreeSet<String>,
 }
 
 /// Rate limits of the log lines a peer can trigger (see [`lograte`]).
@@ -502,6 +543,10 @@ async fn main_loop(mut cfg: Config, opts: RunOptions) -> Result<RunSummary, RunE
         personality: Personality::Extrovert,
         stop_reason: None,
         logs: PeerLogs::default(),
+        animation_check: None,
+        next_shell_id: SHELL_IDS,
+        missing_animations: BTreeSet::new(),
+        logged_missing: BTreeSet::new(),
     };
 
     // Control messages (replies, hellos) are handled the moment they
@@ -590,6 +635,7 @@ impl Shell {
                     }
                 }
                 self.link_up = true;
+                self.check_animations(now);
                 if let Some(g) = self.game.as_mut() {
                     effects.extend(g.on_link(true, &mut ctx!(self, now)));
                 }
@@ -604,8 +650,19 @@ impl Shell {
                 id,
                 ok,
                 error,
+                missing,
+                ..
+            } if self.animation_check.is_some_and(|(c, _)| c == id) => {
+                self.animation_check = None;
+                self.animations_checked(ok, error, missing);
+            }
+            ShimMessage::Reply {
+                id,
+                ok,
+                error,
                 code,
                 elapsed_ms,
+                ..
             } => {
                 let outcome = if ok {
                     Ok(())
@@ -698,6 +755,45 @@ impl Shell {
         }
     }
 
+    /// Asks the shim which of both personalities' animations this robot
+    /// lacks (after every hello: a reconnected NAOqi may be another robot,
+    /// or have had packages removed).
+    fn check_animations(&mut self, now: Duration) {
+        let id = self.next_shell_id;
+        self.next_shell_id += 1;
+        self.animation_check = Some((id, now));
+        self.link.send(&DaemonMessage::CheckAnimations {
+            id,
+            paths: self.assets.animation_paths(),
+        });
+    }
+
+    /// The reply to the animation check: each missing path is logged once
+    /// (per daemon run) and rendered from now on as a fallback gesture.
+    fn animations_checked(&mut self, ok: bool, error: Option<String>, missing: Vec<String>) {
+        if !ok {
+            warn!(
+                "cannot check which animations the robot has ({}): assuming all are installed",
+                error.unwrap_or_default()
+            );
+            return;
+        }
+        let asked: BTreeSet<String> = self.assets.animation_paths().into_iter().collect();
+        let missing: BTreeSet<String> = missing.into_iter().filter(|m| asked.contains(m)).collect();
+        for m in &missing {
+            if self.logged_missing.insert(m.clone()) {
+                warn!("animation {m} is not installed on this robot: a fallback gesture is used instead");
+            }
+        }
+        if missing != self.missing_animations {
+            if missing.is_empty() {
+                info!("every animation of both personalities is installed");
+            }
+            self.missing_animations = missing;
+            self.assets.without(&self.missing_animations);
+        }
+    }
+
     /// The fixed-rate tick: everything driven by time.
     fn tick(&mut self) {
         let now = self.now();
@@ -756,8 +852,9 @@ impl Shell {
                 info!("reloaded personalities and recipe: they apply from the next session");
                 self.pending_assets = Some(a);
             }
-            Ok(a) => {
+            Ok(mut a) => {
                 info!("reloaded personalities and recipe");
+                a.without(&self.missing_animations);
                 self.assets = a;
             }
             Err(e) => error!("SIGHUP: {e}; keeping the current personalities and recipe"),
@@ -778,7 +875,16 @@ impl Shell {
         if now.saturating_sub(since) < self.set.start_delay && !self.caregiver.start {
             return;
         }
-        if let Some(a) = self.pending_assets.take() {
+        // The first session after a hello waits (briefly) for the animation
+        // check, so that its first gesture already avoids missing paths.
+        if self
+            .animation_check
+            .is_some_and(|(_, sent)| now.saturating_sub(sent) < ANIMATION_CHECK_WAIT)
+        {
+            return;
+        }
+        if let Some(mut a) = self.pending_assets.take() {
+            a.without(&self.missing_animations);
             self.assets = a;
         }
         let s = &self.cfg.session;

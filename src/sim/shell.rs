@@ -74,6 +74,9 @@ pub struct SimOptions {
     /// Write every utterance (which NAOqi said it, completed or cut) here
     /// at the end (JSON Lines).
     pub utterances: Option<PathBuf>,
+    /// Animation paths the simulated robot lacks (`check_animations`
+    /// reports them; running one fails as on NAOqi).
+    pub missing_animations: Vec<String>,
 }
 
 impl Default for SimOptions {
@@ -93,6 +96,7 @@ impl Default for SimOptions {
             gaze_signs: [1.0; 4],
             faults: Faults::default(),
             utterances: None,
+            missing_animations: Vec::new(),
         }
     }
 }
@@ -415,6 +419,7 @@ async fn main_loop(opts: &SimOptions, p: Prepared) -> Result<SimSummary, String>
     for r in &p.recipes {
         core.add_recipe(r.clone());
     }
+    core.set_missing_animations(opts.missing_animations.iter().cloned());
     let (stop_tx, mut stop_rx) = mpsc::channel::<&'static str>(4);
     #[cfg(unix)]
     if opts.handle_signals {
