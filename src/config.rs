@@ -69,6 +69,8 @@ pub struct SessionConfig {
     pub start_delay_s: f64,
     pub between_sessions_s: f64,
     pub pause_timeout_s: f64,
+    pub condition: String,
+    pub exploration: f64,
 }
 
 #[derive(Debug, Clone, Deserialize, PartialEq)]
@@ -257,6 +259,17 @@ impl Config {
             86400.0,
         );
         c.range("session.pause_timeout_s", s.pause_timeout_s, 1.0, 86400.0);
+        if crate::condition::Condition::from_label(&s.condition).is_none() {
+            c.fail(
+                "session.condition",
+                format!(
+                    "`{}`: {}",
+                    s.condition,
+                    crate::condition::Condition::EXPECTED
+                ),
+            );
+        }
+        c.range("session.exploration", s.exploration, 0.0, 1.0);
         let g = &self.game;
         c.range("game.answer_timeout_s", g.answer_timeout_s, 1.0, 600.0);
         c.range("game.min_confidence", g.min_confidence, 0.0, 1.0);

@@ -129,6 +129,20 @@ pub struct Setup {
     pub seed: u64,
     /// Whether the robot has a tablet (the shim's hello said so).
     pub tablet: bool,
+    /// The participant, condition and exploration (recorded in `start`).
+    pub study: Study,
+}
+
+/// Who plays and which policy decides: the study side of a [`Setup`].
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Study {
+    /// The participant's id, when the caregiver picked one.
+    pub participant: Option<String>,
+    /// Their session number (1 for the first).
+    pub participant_session: Option<u64>,
+    pub condition: crate::condition::Condition,
+    /// Epsilon of the exploration (0: none).
+    pub exploration: f64,
 }
 
 /// What happens to an answer spoken while the question is still being said.
@@ -414,6 +428,8 @@ pub struct Game {
     next_id: u64,
     picker: PhrasePicker,
     rng: Rng,
+    /// Draws of the condition's random choices and exploration.
+    explore: Rng,
     prev_level: Engagement,
     score: u32,
     listen_from: Duration,
@@ -437,6 +453,8 @@ impl Game {
     pub fn new(setup: Setup, timing: Timing, ctx: &mut Ctx) -> Game {
         let mut g = Game {
             rng: Rng::seeded(setup.seed),
+            // Its own stream: exploring never changes the phrases chosen.
+            explore: Rng::stream(setup.seed, 0x5354_5544_59),
             prev_level: ctx.engagement.initial_level,
             setup,
             timing,
@@ -469,6 +487,13 @@ impl Game {
             qtable_crc32: format!("{:08x}", ctx.table.checksum()),
             qtable_source: ctx.table.provenance.user_model.clone(),
             sar_adapt_version: crate::VERSION.to_string(),
+            study: crate::session::StudyRecord {
+                format: Some(crate::session::SESSION_FORMAT),
+                participant: g.setup.study.participant.clone(),
+                participant_session: g.setup.study.participant_session,
+                condition: Some(g.setup.study.condition.label().to_string()),
+                exploration: (g.setup.study.exploration > 0.0).then_some(g.setup.study.exploration),
+            },
         })));
         g
     }
@@ -1394,7 +1419,15 @@ impl Game {
         let obs = perception::observation(&summary, answer);
         let state = ctx.engagement.state(obs, self.prev_level);
         let q_values = ctx.table.q(state);
-        let action = ctx.table.greedy(state);
+        let explore = &mut self.explore;
+        let choice = crate::condition::choose(
+            self.setup.study.condition,
+            self.setup.study.exploration,
+            ctx.table,
+            state,
+            || explore.f64(),
+        );
+        let action = choice.action;
         self.prev_level = state.engagement;
         self.unanswerable_run = 0;
         if right {
@@ -1453,8 +1486,8 @@ impl Game {
             },
             response_time_s,
             qtable_crc32: format!("{:08x}", ctx.table.checksum()),
-            action_prob: None,
-            action_probs: None,
+            action_prob: choice.probs.map(|_| choice.prob()),
+            action_probs: choice.probs,
         })));
         debug!("question {} decided: {}", q + 1, action.label());
         self.start(step, ctx);

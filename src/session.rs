@@ -52,6 +52,32 @@ pub struct AnswerRecord {
     pub barge_in: bool,
 }
 
+/// The study fields of a `start` record. All optional, so that files
+/// written before them read the same (and are written the same when unset).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct StudyRecord {
+    /// The session file's format: absent in format 1 (before these
+    /// fields), [`SESSION_FORMAT`] since.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub format: Option<u32>,
+    /// The pseudonymous participant id ([`crate::participants`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub participant: Option<String>,
+    /// The participant's session number (1 for their first).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub participant_session: Option<u64>,
+    /// The policy that decided: `learned`, `rule`, `random` or an action
+    /// ([`crate::condition`]); absent in older files (the learned table).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub condition: Option<String>,
+    /// Epsilon of the exploration around the condition (absent: none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub exploration: Option<f64>,
+}
+
+/// The session-file format this build writes (and the newest it reads).
+pub const SESSION_FORMAT: u32 = 2;
+
 /// One line of a session file. (The question variant is the large one; a
 /// record is made once per question, so boxing it would buy nothing.)
 #[allow(clippy::large_enum_variant)]
@@ -69,6 +95,9 @@ pub enum Record {
         qtable_crc32: String,
         qtable_source: String,
         sar_adapt_version: String,
+        /// Who played and under which condition (absent in older files).
+        #[serde(flatten)]
+        study: StudyRecord,
     },
     Question {
         session: String,

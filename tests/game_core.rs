@@ -67,6 +67,7 @@ fn setup(p: Personality, lang: Language) -> Setup {
         language: lang,
         seed: 7,
         tablet: true,
+        study: Default::default(),
     }
 }
 

@@ -76,8 +76,8 @@ What it does
   listens with `ALMemory.subscriber(key).signal` to FaceDetected,
   WordRecognized, PeoplePerception/JustArrived and JustLeft,
   GazeAnalysis/PersonStartsLookingAtRobot and PersonStopsLookingAtRobot,
-  FaceCharacteristics/PersonSmiling, SarAdapt/Personality, SarAdapt/Profile
-  and SarAdapt/Start; reads PeoplePerception/PeopleList and, for each
+  FaceCharacteristics/PersonSmiling, SarAdapt/Personality, SarAdapt/Profile,
+  SarAdapt/Participant, SarAdapt/Condition and SarAdapt/Start; reads PeoplePerception/PeopleList and, for each
   person, GazeDirection, IsLookingAtRobot, LookingAtRobotScore, HeadAngles,
   SmileProperties, IsFaceDetected and IsVisible with one getListData call
   per poll. ALMemory keeps a person's last values after the extractors
@@ -181,6 +181,8 @@ EVENT_KEYS = [
     "FaceCharacteristics/PersonSmiling",
     "SarAdapt/Personality",
     "SarAdapt/Profile",
+    "SarAdapt/Participant",
+    "SarAdapt/Condition",
     "SarAdapt/Start",
 ]
 PEOPLE_LIST = "PeoplePerception/PeopleList"

@@ -16,9 +16,11 @@ mod fit;
 mod inspect;
 mod ope;
 mod out;
+mod participants;
 mod preflight;
 mod report;
 mod run;
+mod sessions;
 mod sim;
 mod solve;
 mod synth;
@@ -105,6 +107,10 @@ pub enum Command {
     Calibrate(calibrate::Args),
     /// Check, on the robot, whether it can run a session (NAOqi, languages, animations, tablet, daemon).
     Preflight(preflight::Args),
+    /// A study's participants: list, add, set, show, export, erase.
+    Participants(participants::Args),
+    /// Session records as data: `sessions export` to tidy CSV.
+    Sessions(sessions::Args),
 }
 
 /// Parses the arguments, runs the subcommand and returns the exit code.
@@ -132,6 +138,8 @@ pub fn main() -> i32 {
         Command::Sim(a) => sim::run(a),
         Command::Calibrate(a) => calibrate::run(a),
         Command::Preflight(a) => preflight::run(a),
+        Command::Participants(a) => participants::run(a),
+        Command::Sessions(a) => sessions::run(a),
     };
     match result {
         Ok(()) => 0,

@@ -39,6 +39,12 @@ pub struct Args {
     /// Override session.profile (healthy|mci).
     #[arg(long)]
     profile: Option<String>,
+    /// Override session.condition (learned|rule|random|enthusiastic|neutral|stimulating).
+    #[arg(long)]
+    condition: Option<String>,
+    /// Override session.exploration (epsilon, 0..1).
+    #[arg(long, value_name = "EPSILON")]
+    exploration: Option<f64>,
     /// Override session.language (it|en).
     #[arg(long)]
     language: Option<String>,
@@ -84,6 +90,10 @@ fn configure(a: &Args) -> Result<Config, Failure> {
     set(&mut c.endpoints.commands, &a.commands);
     set(&mut c.session.personality, &a.personality);
     set(&mut c.session.profile, &a.profile);
+    set(&mut c.session.condition, &a.condition);
+    if let Some(e) = a.exploration {
+        c.session.exploration = e;
+    }
     set(&mut c.session.language, &a.language);
     set(&mut c.session.recipe, &a.recipe);
     set(&mut c.daemon.log_level, &a.log_level);

@@ -56,6 +56,10 @@ pub struct Args {
     /// the shim's check reports it, and running it fails as on NAOqi.
     #[arg(long = "missing-animation", value_name = "PATH")]
     missing_animations: Vec<String>,
+    /// A caregiver at the tablet: before each session, pick the next of these participant ids
+    /// (cycled) and start it (for a daemon with session.start = "caregiver").
+    #[arg(long, value_name = "ID,ID,...", value_delimiter = ',')]
+    caregiver: Vec<String>,
 }
 
 fn signs(s: &str) -> Result<sim::GazeSigns, String> {
@@ -104,6 +108,7 @@ pub fn run(a: Args) -> Outcome {
         },
         utterances: a.utterances,
         missing_animations: a.missing_animations,
+        caregiver: a.caregiver,
     };
     opts.check().map_err(Failure::Input)?;
     super::init_logging(if opts.transcript { "warn" } else { "info" });

@@ -19,12 +19,16 @@ use crate::config::Config;
 use std::sync::mpsc::{sync_channel, SyncSender, TrySendError};
 
 /// What the loop asks for.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub enum Job {
     /// Poll the Q-table files; `force` re-reads unchanged ones (SIGHUP).
     Qtables { force: bool },
     /// Re-read the personalities and the recipe (SIGHUP).
     Assets,
+    /// Read a participant the caregiver picked, and their next recipe.
+    Participant(String),
+    /// Count a session of this participant as started.
+    CountSession(String),
 }
 
 /// What comes back.
@@ -36,6 +40,10 @@ pub enum Loaded {
     },
     /// Reloaded personalities and recipe, or why not.
     Assets(Result<Box<super::Assets>, String>),
+    /// A participant read (or why not).
+    Participant(String, Result<Box<super::study::Chosen>, String>),
+    /// A session counted: the participant's new count (or why not).
+    Counted(String, Result<u64, String>),
 }
 
 /// Requests that may wait for the thread.
@@ -75,6 +83,14 @@ impl Loader {
                             Loaded::Qtables { outcome, swapped }
                         }
                         Job::Assets => Loaded::Assets(super::load_assets(&cfg).map(Box::new)),
+                        Job::Participant(id) => {
+                            let r = super::study::load(&cfg, &id).map(Box::new);
+                            Loaded::Participant(id, r)
+                        }
+                        Job::CountSession(id) => {
+                            let r = super::study::count(&cfg, &id);
+                            Loaded::Counted(id, r)
+                        }
                     };
                     // The loop has gone: so does this thread.
                     if done_tx.blocking_send(out).is_err() {
@@ -96,7 +112,7 @@ impl Loader {
         let Some(tx) = &self.jobs else { return false };
         match tx.try_send(job) {
             Ok(()) => true,
-            Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => {
+            Err(TrySendError::Full(job)) | Err(TrySendError::Disconnected(job)) => {
                 self.busy_drops += 1;
                 let n = self.busy_drops;
                 if n < 5 || n.is_power_of_two() {

@@ -36,6 +36,7 @@ pub mod qwatch;
 pub mod records;
 pub mod router;
 pub mod stats;
+pub mod study;
 
 use crate::config::{self, Config, Endpoint};
 use crate::engagement::EngagementParams;
@@ -321,6 +322,13 @@ struct Caregiver {
     personality: Option<Personality>,
     profile: Option<Profile>,
     start: bool,
+    /// The participant picked (`SarAdapt/Participant`), read and ready.
+    participant: Option<study::Chosen>,
+    /// A participant picked whose file is still being read: no session
+    /// starts until it is.
+    participant_pending: Option<String>,
+    /// The condition of the next session (`SarAdapt/Condition`).
+    condition: Option<crate::condition::Condition>,
 }
 
 /// Fixed settings of a run, derived from the config.
@@ -524,6 +532,9 @@ async fn main_loop(mut cfg: Config, opts: RunOptions) -> Result<RunSummary, RunE
             personality: None,
             profile: None,
             start: false,
+            participant: None,
+            participant_pending: None,
+            condition: None,
         },
         link_up: false,
         tablet: false,
@@ -727,6 +738,23 @@ impl Shell {
                 }
                 None => self.summary.events_rejected += 1,
             },
+            "SarAdapt/Participant" => self.pick_participant(value, now),
+            "SarAdapt/Condition" => match caregiver_text(value)
+                .as_deref()
+                .and_then(crate::condition::Condition::from_label)
+            {
+                Some(c) => {
+                    if let Some(n) = self.logs.caregiver.allow(now) {
+                        info!(
+                            "caregiver chose condition {} for the next session{}",
+                            c.label(),
+                            lograte::note(n)
+                        );
+                    }
+                    self.caregiver.condition = Some(c);
+                }
+                None => self.summary.events_rejected += 1,
+            },
             "SarAdapt/Start" => self.caregiver.start = true,
             "SarAdapt/Debug/Stall" if self.set.fault_injection => {
                 let s = value
@@ -839,6 +867,67 @@ impl Shell {
                 }
             }
             loader::Loaded::Assets(r) => self.reload_assets(r.map(|a| *a)),
+            loader::Loaded::Participant(id, r) => self.participant_read(id, r),
+            loader::Loaded::Counted(id, r) => match r {
+                Ok(n) => log::debug!("participant {id}: {n} sessions started"),
+                Err(e) => error!("cannot count the session of participant {id}: {e} (their next session repeats this one's condition and recipe)"),
+            },
+        }
+    }
+
+    /// `SarAdapt/Participant`: a registered id (read off the loop's
+    /// thread, then ready for the next session), or an empty string to
+    /// go back to the config's settings.
+    fn pick_participant(&mut self, value: &rmpv::Value, now: Duration) {
+        let Some(id) = value.as_str().filter(|s| s.len() <= 64).map(str::trim) else {
+            self.summary.events_rejected += 1;
+            return;
+        };
+        self.caregiver.participant = None;
+        self.caregiver.participant_pending = None;
+        if id.is_empty() {
+            info!("caregiver cleared the participant: the next session uses the config's settings");
+            return;
+        }
+        if let Err(e) = crate::participants::check_id(id) {
+            self.summary.events_rejected += 1;
+            if let Some(n) = self.logs.caregiver.allow(now) {
+                warn!("SarAdapt/Participant refused: {e}{}", lograte::note(n));
+            }
+            return;
+        }
+        if self.loader.ask(loader::Job::Participant(id.to_string())) {
+            self.caregiver.participant_pending = Some(id.to_string());
+        } else {
+            error!("cannot read participant {id} now (the file loader is busy): pick them again");
+        }
+    }
+
+    fn participant_read(&mut self, id: String, r: Result<Box<study::Chosen>, String>) {
+        if self.caregiver.participant_pending.as_deref() != Some(id.as_str()) {
+            return; // another participant was picked since
+        }
+        self.caregiver.participant_pending = None;
+        match r {
+            Ok(c) => {
+                let p = &c.participant;
+                info!(
+                    "caregiver chose participant {id}: profile {}, personality {}, language {}, next recipe {}, next condition {} (their session {})",
+                    p.profile,
+                    p.personality,
+                    p.language,
+                    c.recipe.id,
+                    p.next().0.label(),
+                    p.sessions + 1
+                );
+                self.caregiver.participant = Some(*c);
+            }
+            Err(e) => {
+                // Never play someone else's settings under their name, or
+                // theirs under none: the caregiver picks again.
+                error!("caregiver chose participant {id}: {e}; no session starts until a participant is picked again");
+                self.caregiver.start = false;
+            }
         }
     }
 
@@ -883,22 +972,50 @@ impl Shell {
         {
             return;
         }
+        if self.caregiver.participant_pending.is_some() {
+            return;
+        }
         if let Some(mut a) = self.pending_assets.take() {
             a.without(&self.missing_animations);
             self.assets = a;
         }
+        let chosen = self.caregiver.participant.take();
+        let p = chosen.as_ref().map(|c| &c.participant);
         let s = &self.cfg.session;
         self.personality = self
             .caregiver
             .personality
+            .or_else(|| p.map(|p| p.personality()))
             .or_else(|| Personality::from_label(&s.personality))
             .unwrap_or(Personality::Extrovert);
         self.profile = self
             .caregiver
             .profile
+            .or_else(|| p.map(|p| p.profile()))
             .or_else(|| Profile::from_label(&s.profile))
             .unwrap_or(Profile::Healthy);
-        let language = Language::from_code(&s.language).unwrap_or(Language::It);
+        let language = p
+            .map(|p| p.language())
+            .or_else(|| Language::from_code(&s.language))
+            .unwrap_or(Language::It);
+        let condition = self
+            .caregiver
+            .condition
+            .take()
+            .or_else(|| p.map(|p| p.next().0))
+            .or_else(|| crate::condition::Condition::from_label(&s.condition))
+            .unwrap_or_default();
+        let study = crate::game::Study {
+            participant: p.map(|p| p.id.clone()),
+            participant_session: p.map(|p| p.sessions + 1),
+            condition,
+            exploration: s.exploration,
+        };
+        if let Some(id) = &study.participant {
+            if !self.loader.ask(loader::Job::CountSession(id.clone())) {
+                error!("cannot count the session of participant {id} (the file loader is busy): their next session repeats this one's condition and recipe");
+            }
+        }
         // A daemon restarted within the same second (a crash, systemd's
         // restart) must not reuse an id whose file exists: that session
         // would go unrecorded.
@@ -919,19 +1036,34 @@ impl Shell {
             session_id,
             personality: self.personality,
             profile: self.profile,
-            recipe: self.assets.recipe.clone(),
+            recipe: chosen
+                .map(|c| c.recipe)
+                .unwrap_or_else(|| self.assets.recipe.clone()),
             language,
             seed: self.seed,
             tablet: self.tablet,
+            study,
         };
         self.seed = self.seed.wrapping_add(1);
         info!(
-            "session {} starts: personality {}, profile {}, recipe {}, language {}",
+            "session {} starts: {}personality {}, profile {}, recipe {}, language {}, condition {}{}",
             setup.session_id,
+            setup
+                .study
+                .participant
+                .as_ref()
+                .map(|p| format!("participant {p}, "))
+                .unwrap_or_default(),
             self.personality.label(),
             self.profile.label(),
             setup.recipe.id,
-            language.code()
+            language.code(),
+            setup.study.condition.label(),
+            if setup.study.exploration > 0.0 {
+                format!(", exploration {}", setup.study.exploration)
+            } else {
+                String::new()
+            }
         );
         let timing = self.set.timing.clone();
         let g = Game::new(setup, timing, &mut ctx!(self, now));

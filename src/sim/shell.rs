@@ -77,6 +77,11 @@ pub struct SimOptions {
     /// Animation paths the simulated robot lacks (`check_animations`
     /// reports them; running one fails as on NAOqi).
     pub missing_animations: Vec<String>,
+    /// A caregiver at the tablet: before each session, the next of these
+    /// participant ids (cycled) is picked (`SarAdapt/Participant`) and the
+    /// session started (`SarAdapt/Start`), for a daemon whose
+    /// `session.start` is `caregiver`.
+    pub caregiver: Vec<String>,
 }
 
 impl Default for SimOptions {
@@ -97,6 +102,7 @@ impl Default for SimOptions {
             faults: Faults::default(),
             utterances: None,
             missing_animations: Vec::new(),
+            caregiver: Vec::new(),
         }
     }
 }
@@ -458,6 +464,8 @@ async fn main_loop(opts: &SimOptions, p: Prepared) -> Result<SimSummary, String>
         };
         info!("connected to the daemon");
         link.send(&SimUser::hello());
+        // A new connection: the caregiver picks (again) for the session to come.
+        let mut picked_for: Option<u32> = None;
         let mut last_heard = Instant::now();
         let mut next_hb = Instant::now();
         let next = loop {
@@ -466,6 +474,28 @@ async fn main_loop(opts: &SimOptions, p: Prepared) -> Result<SimSummary, String>
                 link.send(&m);
             }
             print_lines(core.take_transcript(), opts.transcript);
+            let k = core.counters().goodbyes;
+            if !opts.caregiver.is_empty()
+                && picked_for != Some(k)
+                && opts.sessions.is_none_or(|n| k < n)
+            {
+                picked_for = Some(k);
+                let id = &opts.caregiver[k as usize % opts.caregiver.len()];
+                info!(
+                    "caregiver picks participant {id} and starts session {}",
+                    k + 1
+                );
+                for (key, value) in [
+                    ("SarAdapt/Participant", rmpv::Value::from(id.as_str())),
+                    ("SarAdapt/Start", rmpv::Value::from(1)),
+                ] {
+                    link.send(&ShimMessage::Event {
+                        key: key.into(),
+                        value,
+                        ts: wall_now(),
+                    });
+                }
+            }
             if let Some(n) = opts.sessions {
                 if core.counters().goodbyes >= n {
                     break Next::Exit("sessions");
