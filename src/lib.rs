@@ -136,6 +136,7 @@ pub mod personality;
 pub mod policy;
 pub mod qtable;
 pub mod recipe;
+pub mod report;
 pub mod reward;
 pub mod rng;
 pub mod sensitivity;

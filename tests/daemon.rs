@@ -140,14 +140,24 @@ fn game(personality: &str, profile: &str, seed: u64) -> ((f64, f64, f64), usize)
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // An Italian session (the default language) gets an Italian picture.
     let pic = std::fs::read_to_string(&svg).unwrap();
     for i in 1..=8 {
-        assert!(pic.contains(&format!(">Q{i}<")), "report lacks Q{i}");
+        assert!(pic.contains(&format!(">D{i}<")), "report lacks D{i}");
     }
+    let it = |a: &str| match a {
+        "enthusiastic" => "entusiasta",
+        "neutral" => "neutro",
+        "stimulating" => "stimolante",
+        "extrovert" => "estroverso",
+        "introvert" => "introverso",
+        other => panic!("{other}"),
+    };
     for (_, _, action, _) in &qs {
-        assert!(pic.contains(&format!(">{action}<")));
+        assert!(pic.contains(&format!(">{}<", it(action))));
     }
-    assert!(pic.contains(personality) && pic.contains("Score"));
+    assert!(pic.contains(it(personality)) && pic.contains("Punteggio"));
+    assert!(pic.contains("Coinvolgimento stimato") && pic.contains("Pasta al pomodoro"));
     (mean_voice(&rig.sim_transcript()), qs.len())
 }
 

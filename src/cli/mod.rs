@@ -99,7 +99,7 @@ pub enum Command {
     Demo(demo::Args),
     /// Run the on-robot daemon (talks to the NAOqi shim over ZeroMQ).
     Run(run::Args),
-    /// Draw a session record as an SVG picture for the caregiver.
+    /// Draw a session's picture, or a study report over a participant's or a directory's sessions.
     Report(report::Args),
     /// Run a simulated Pepper (stand-in for the NAOqi shim) with a simulated user.
     Sim(sim::Args),
