@@ -11,7 +11,8 @@
 //! ingredient and weight, tablet) -> 8 x [question (vocabulary set and
 //! confirmed, then asked; the perception window opens) -> listen (answer by
 //! voice; silence: repeat once, then wrong) -> decide (perception summary +
-//! answer -> State -> greedy action of the profile's Q-table) -> feedback
+//! answer -> State -> the session's condition: by default the greedy action
+//! of the profile's Q-table, see [`crate::condition`]) -> feedback
 //! voiced by the personality] -> ending (score) -> goodbye
 //! ```
 //!
@@ -454,7 +455,7 @@ impl Game {
         let mut g = Game {
             rng: Rng::seeded(setup.seed),
             // Its own stream: exploring never changes the phrases chosen.
-            explore: Rng::stream(setup.seed, 0x5354_5544_59),
+            explore: Rng::stream(setup.seed, 0x0053_5455_4459),
             prev_level: ctx.engagement.initial_level,
             setup,
             timing,
@@ -1388,7 +1389,8 @@ impl Game {
         }
     }
 
-    /// The answer state: perception + answer -> State -> greedy action ->
+    /// The answer state: perception + answer -> State -> the condition's
+    /// action (greedy on the table unless the study says otherwise) ->
     /// feedback voiced by the personality, and the question record.
     #[allow(clippy::too_many_arguments)]
     fn decide(

@@ -21,6 +21,9 @@
 //! - [`env`]: the simulated-user MDP the trainer and evaluator share.
 //! - [`train`]: the paper's tabular Q-learning and its convergence measures.
 //! - [`policy`]: greedy-on-a-table and the baselines (random, fixed, rule).
+//! - [`condition`]: a study session's policy on the robot (learned, rule,
+//!   random, a fixed action; schedules such as ABAB) and epsilon-greedy
+//!   exploration with the probability of every action.
 //! - [`eval`]: policy evaluation with common random numbers and 95% CIs.
 //! - [`exact`]: exact evaluation, propagating the distribution over
 //!   (hidden level, observed state): every measure of `eval` without noise.
@@ -70,7 +73,8 @@
 //!   and queues bounded in messages and decoded bytes),
 //!   [`daemon::qwatch`] (Q-tables copied in), [`daemon::loader`] (the
 //!   thread that reads files while the loop runs), [`daemon::records`]
-//!   (the session-file writer thread), [`daemon::notify`] (systemd),
+//!   (the session-file writer thread), [`daemon::study`] (the participant
+//!   the caregiver picked, read by the loader), [`daemon::notify`] (systemd),
 //!   [`daemon::stats`] (measured rate and jitter over the whole run),
 //!   [`daemon::lograte`] (rate limits of the log lines a peer can
 //!   trigger), [`daemon::calibrate`] (`sar-adapt calibrate` on the same
@@ -86,10 +90,16 @@
 //! - [`fsutil`]: reading that never blocks (regular files only), atomic
 //!   writes that replace only regular files, private files and directories,
 //!   and removing only stale sockets.
-//! - [`svg`]: the SVG charts (convergence plots, session reports).
+//! - [`svg`]: the SVG charts (convergence plots).
+//! - [`participants`]: a study's pseudonymous participants, one TOML file
+//!   each in the state directory (settings, rotations; erase on request).
+//! - [`dataset`]: session records read with every problem named, and the
+//!   tidy CSV tables of `sessions export`.
+//! - [`report`]: the pictures people read: each session in its language,
+//!   and the printable study report (HTML with inline SVG).
 //! - [`cli`]: the `sar-adapt` subcommands (`train`, `inspect`, `eval`,
 //!   `solve`, `fit`, `ope`, `synth`, `figures`, `bench`, `run`, `sim`,
-//!   `demo`, `report`, `calibrate`, `preflight`: on the robot, the shim's
+//!   `demo`, `report`, `participants`, `sessions`, `calibrate`, `preflight`: on the robot, the shim's
 //!   `--preflight` checks plus the daemon's sockets); their stdout
 //!   survives a closed pipe and reports a full disk.
 //!

@@ -377,11 +377,7 @@ pub fn session_svg(s: &Session, clock: &dyn Clock) -> Result<String, String> {
             } else {
                 "domande ripetute"
             },
-            if tout == 1 {
-                "senza risposta in tempo"
-            } else {
-                "senza risposta in tempo"
-            }
+            "senza risposta in tempo"
         ),
         Lang::En => format!(
             "{rep} {} repeated · {tout} not answered in time",
