@@ -1019,3 +1019,24 @@ pub fn session_html(s: &Session, clock: &dyn Clock) -> Result<String, String> {
         esc(&s.id)
     ))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn dates_read_in_the_sessions_language_and_zone() {
+        // 2024-05-01T14:03:07Z, a Wednesday; Rome is UTC+2 in May.
+        let t = 1714572187.5;
+        assert_eq!(
+            date_time(Lang::It, &FixedClock(120), t),
+            "mercoledì 1 maggio 2024, 16:03 (UTC+02:00)"
+        );
+        assert_eq!(
+            date_time(Lang::En, &FixedClock(0), t),
+            "Wednesday 1 May 2024, 14:03 (UTC)"
+        );
+        assert_eq!(dish(Lang::It, "tiramisu"), "Tiramisù");
+        assert_eq!(reason_text(Lang::En, None), "incomplete (no end record)");
+    }
+}
