@@ -77,7 +77,7 @@ fn digest(dir: &Path) -> Vec<(String, Vec<u8>)> {
 }
 
 #[test]
-fn a_small_study_from_the_tablet_to_the_csv_and_the_report() {
+fn a_small_study_from_the_caregivers_choices_to_the_csv_and_the_report() {
     let tmp = Tmp::new("study3");
     install_qtables(&tmp);
     let state = tmp.path("state");
