@@ -11,6 +11,7 @@
 //! makes the venv (default `python3`), `SAR_ADAPT_BIN` another daemon binary.
 
 mod common;
+mod robot_cost;
 
 use common::{bin, first_line, read_json, repo, signal, wait_exit, wait_for, Tmp, WebServer};
 use serde_json::Value;

@@ -39,7 +39,9 @@ the recipes; without them the person answers with a random vocabulary word.
   Autonomous Life's ALDialog runs (it takes the answer): otherwise the
   answer is not heard. A `say` that starts before the answer cancels it.
 - Each answer is written to --truth (JSON Lines): question index, attempt,
-  right, option, phrase, confidence, gaze, smile, heard.
+  right, option, phrase, confidence, gaze, smile, heard, and for a heard
+  answer `raised_t`, the time (time.time()) just before WordRecognized
+  was raised.
 """
 
 import json
@@ -289,6 +291,8 @@ class Person:
                 self.current = None
                 self.gaze, self.smile = "robot", "none"
         if heard:
+            # When NAOqi raised it: the start of the answer -> feedback latency.
+            record["raised_t"] = time.time()
             self.w.raise_event("WordRecognized", value)
         self.log.note("person_said", **{k: v for k, v in record.items() if k != "t"})
         if record.get("taken_by_dialog"):
