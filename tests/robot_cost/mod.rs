@@ -27,8 +27,8 @@
 //! Runs alternate between the host binary and the i686 one (so both see
 //! the same load); the figures are the medians over runs, each written to
 //! `target/robot-cost.txt` and `target/robot-cost.json`. Environment:
-//! `SAR_COST_RUNS` (3), `SAR_COST_GAMES` (3 per run), `SAR_COST_SCALE`
-//! (game durations divided by it, default 5: commands come 5 times as
+//! `SAR_COST_RUNS` (3), `SAR_COST_GAMES` (2 per run), `SAR_COST_SCALE`
+//! (game durations divided by it, default 10: commands come 10 times as
 //! often as on a robot, perception at its real rate), `SAR_COST_IDLE_S`
 //! (10), `SAR_COST_SHIM` (another shim file, to compare versions),
 //! `SAR_ADAPT_I686_BINARY` (default: `cross/build.sh --print-path`;
@@ -487,8 +487,8 @@ fn text(v: &Value, label: &str) -> String {
 #[ignore = "minutes of whole games; figures for the README (--ignored robot_cost)"]
 fn robot_cost_figures() {
     let runs = env_num("SAR_COST_RUNS", 3.0) as u32;
-    let games = env_num("SAR_COST_GAMES", 3.0) as u32;
-    let scale = env_num("SAR_COST_SCALE", 5.0);
+    let games = env_num("SAR_COST_GAMES", 2.0) as u32;
+    let scale = env_num("SAR_COST_SCALE", 10.0);
     let idle_s = env_num("SAR_COST_IDLE_S", 10.0);
     let hz = clock_ticks_per_s();
     let host = bin();
