@@ -62,7 +62,9 @@ impl Moments {
         self.sum += x;
         self.sum_sq += x * x;
     }
-    /// The mean and its 95% normal-approximation interval.
+    /// The mean and its 95% normal-approximation interval; with fewer
+    /// than two values the spread is unknown and the interval is NaN
+    /// (undefined; `null` in JSON), not a zero-width one.
     pub fn estimate(&self) -> Estimate {
         if self.n == 0.0 {
             return Estimate {
@@ -71,11 +73,13 @@ impl Moments {
             };
         }
         let mean = self.sum / self.n;
-        let var = if self.n > 1.0 {
-            ((self.sum_sq - self.n * mean * mean) / (self.n - 1.0)).max(0.0)
-        } else {
-            0.0
-        };
+        if self.n < 2.0 {
+            return Estimate {
+                mean,
+                ci95: [f64::NAN, f64::NAN],
+            };
+        }
+        let var = ((self.sum_sq - self.n * mean * mean) / (self.n - 1.0)).max(0.0);
         let h = 1.96 * (var / self.n).sqrt();
         Estimate {
             mean,

@@ -137,7 +137,7 @@ pub enum QTableError {
 impl fmt::Display for QTableError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            QTableError::Io(e) => write!(f, "cannot read: {}", crate::assets::printable(e)),
+            QTableError::Io(e) => write!(f, "{}", crate::assets::printable(e)),
             QTableError::Empty => write!(f, "empty file, not a Q-table"),
             QTableError::TooLarge(n) => {
                 write!(f, "file is {n} bytes, over the {MAX_FILE_BYTES}-byte limit")

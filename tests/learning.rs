@@ -148,7 +148,7 @@ fn inspect_exit_codes_and_one_line_errors() {
         (&bad, "checksum"),
         (&empty, "empty"),
         (&big, "limit"),
-        (&d.join("missing"), "cannot read"),
+        (&d.join("missing"), "cannot open: No such file"),
     ] {
         let o = run(&["inspect", p.to_str().unwrap()]);
         assert_eq!(o.status.code(), Some(2), "{}", p.display());

@@ -1,6 +1,7 @@
 //! `sar-adapt bench`: speed figures measured in one run, reported as
 //! medians (this machine is shared and noisy).
 
+use super::args;
 use super::{load_env, Failure, Outcome};
 use crate::eval::evaluate;
 use crate::policy::Policy;
@@ -10,18 +11,19 @@ use serde_json::json;
 use std::time::Instant;
 
 #[derive(clap::Args, Debug)]
+#[command(allow_negative_numbers = true)]
 pub struct Args {
     /// Print one JSON object.
     #[arg(long)]
     json: bool,
     /// Repetitions per figure (the median is reported).
-    #[arg(long, default_value_t = 7)]
+    #[arg(long, default_value_t = 7, value_parser = args::int_in(1u32, 1000))]
     repeat: u32,
     /// Seconds of the daemon's idle run (CPU and memory at 10 Hz).
-    #[arg(long, default_value_t = 60.0, value_name = "S")]
+    #[arg(long, default_value_t = 60.0, value_name = "S", value_parser = args::float_in(1.0, 3600.0, false))]
     idle_seconds: f64,
     /// Games played against the daemon for latency and jitter.
-    #[arg(long, default_value_t = 5, value_name = "N")]
+    #[arg(long, default_value_t = 5, value_name = "N", value_parser = args::int_in(1u32, 100))]
     games: u32,
     /// Only the learning figures (no daemon runs).
     #[arg(long)]

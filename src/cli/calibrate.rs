@@ -20,15 +20,15 @@ follows the robot's prompts (about 40 s). The file goes to perception.calibratio
 1 when the calibration failed (the reason on stderr), 2 for bad input."
 )]
 pub struct Args {
-    /// TOML config file (the daemon's: endpoints, directories, shim timeout).
+    /// TOML config file (the daemon's: endpoints, directories, shim timeout; default: searched as by `run`).
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
     /// Where to write the calibration (default: perception.calibration, else <state_dir>/calibration.toml).
     #[arg(long, value_name = "FILE")]
     out: Option<PathBuf>,
     /// Language of the prompts (default: session.language).
-    #[arg(long, value_name = "it|en")]
-    language: Option<String>,
+    #[arg(long, value_enum)]
+    language: Option<super::args::Language>,
     /// Override daemon.state_dir.
     #[arg(long, value_name = "DIR")]
     state_dir: Option<String>,
@@ -47,7 +47,12 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> Outcome {
-    let mut c = match &a.config {
+    // The daemon's config, found where `run` finds it.
+    let found = a
+        .config
+        .clone()
+        .or_else(|| super::run::find_config(&super::run::config_search_paths()));
+    let mut c = match &found {
         Some(p) => Config::load(p),
         None => Config::defaults(),
     }
@@ -57,7 +62,10 @@ pub fn run(a: Args) -> Outcome {
         (&mut c.daemon.runtime_dir, &a.runtime_dir),
         (&mut c.endpoints.events, &a.events),
         (&mut c.endpoints.commands, &a.commands),
-        (&mut c.session.language, &a.language),
+        (
+            &mut c.session.language,
+            &a.language.as_ref().map(super::args::label),
+        ),
     ] {
         if let Some(v) = v {
             *dst = v.clone();

@@ -5,6 +5,7 @@
 //! answers, and each decision; the summary compares the daemon's estimates
 //! with the simulator's truth.
 
+use super::args::{self, Language, Personality, Profile};
 use super::out::{outln, Out};
 use super::{Failure, Outcome};
 use crate::config::Config;
@@ -17,23 +18,25 @@ use std::sync::Arc;
 use std::time::Instant;
 
 #[derive(clap::Args, Debug)]
+#[command(allow_negative_numbers = true)]
 pub struct Args {
-    /// The robot's personality: extrovert or introvert.
-    #[arg(long, default_value = "extrovert")]
-    personality: String,
-    /// The user profile (which Q-table decides, and which simulated user plays): healthy or mci.
-    #[arg(long, default_value = "mci")]
-    profile: String,
-    /// Language of the session: it or en.
-    #[arg(long, default_value = "en")]
-    language: String,
-    /// Recipe: pasta-al-pomodoro, tiramisu, or a recipe file.
-    #[arg(long, default_value = "pasta-al-pomodoro")]
+    /// The robot's personality.
+    #[arg(long, value_enum, default_value_t = Personality::Extrovert)]
+    personality: Personality,
+    /// The user profile (which Q-table decides, and which simulated user plays).
+    #[arg(long, value_enum, default_value_t = Profile::Mci)]
+    profile: Profile,
+    /// Language of the session.
+    #[arg(long, value_enum, default_value_t = Language::En)]
+    language: Language,
+    /// Recipe: a shipped one (pasta-al-pomodoro, tiramisu) or a recipe file.
+    #[arg(long, default_value = "pasta-al-pomodoro", value_parser = args::recipe)]
     recipe: String,
-    /// Time scale: the session runs N times faster than on a robot.
-    #[arg(long, default_value_t = 12.0, value_name = "N")]
+    /// Time scale: the session runs N times faster than on a robot (0.1 to 200).
+    #[arg(long, default_value_t = 12.0, value_name = "N", value_parser = args::float_in(0.1, 200.0, false))]
     speed: f64,
-    /// Seed of the simulated user and of the robot's phrase choices.
+    /// Seed of the simulated user and of the robot's phrase choices: the same
+    /// seed gives the same session (what is said, heard and decided).
     #[arg(long, default_value_t = 1, value_name = "N")]
     seed: u64,
     /// Keep the session file and print where it is.
@@ -43,14 +46,36 @@ pub struct Args {
 
 pub fn run(a: Args) -> Outcome {
     let mut out = Out::new();
-    if !(a.speed.is_finite() && (0.1..=200.0).contains(&a.speed)) {
-        return Err(Failure::Input(format!(
-            "--speed {}: must be between 0.1 and 200",
-            a.speed
-        )));
-    }
-    let dir = std::env::temp_dir().join(format!("sar-adapt-demo-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
+    let (personality, profile, language) = (
+        args::label(&a.personality),
+        args::label(&a.profile),
+        args::label(&a.language),
+    );
+    // Every option is checked before anything is created.
+    let mut cfg = Config::defaults().map_err(|e| Failure::Input(e.to_string()))?;
+    cfg.daemon.time_scale = a.speed;
+    cfg.daemon.rate_hz = (10.0 * a.speed).clamp(10.0, 100.0);
+    cfg.daemon.log_level = "warn".into();
+    cfg.session.personality = personality.clone();
+    cfg.session.profile = profile.clone();
+    cfg.session.language = language.clone();
+    cfg.session.recipe = a.recipe.clone();
+    cfg.session.start = "immediately".into();
+    cfg.session.start_delay_s = 1.0;
+    cfg.check("demo options").map_err(|e| {
+        Failure::Input(
+            e.to_string()
+                .replacen("demo options: `session.", "--", 1)
+                .replacen("`: ", ": ", 1),
+        )
+    })?;
+    crate::recipe::Recipe::resolve(&a.recipe).map_err(|e| Failure::Input(e.to_string()))?;
+    // A private directory removed on every way out (unless --keep).
+    let tmp = tempfile::Builder::new()
+        .prefix("sar-adapt-demo-")
+        .tempdir()
+        .map_err(|e| Failure::Runtime(format!("cannot create a temporary directory: {e}")))?;
+    let dir = tmp.path().to_path_buf();
     let (state, runtime, qdir) = (dir.join("state"), dir.join("run"), dir.join("qtables"));
     crate::fsutil::private_dir(&qdir)
         .map_err(|e| Failure::Runtime(format!("cannot create {}: {e}", qdir.display())))?;
@@ -61,33 +86,21 @@ pub fn run(a: Args) -> Outcome {
         std::fs::write(qdir.join(format!("{name}.qtable")), bytes)
             .map_err(|e| Failure::Runtime(e.to_string()))?;
     }
-    let mut cfg = Config::defaults().map_err(|e| Failure::Input(e.to_string()))?;
     cfg.daemon.state_dir = state.display().to_string();
     cfg.daemon.runtime_dir = runtime.display().to_string();
     cfg.daemon.qtable_dir = qdir.display().to_string();
-    cfg.daemon.time_scale = a.speed;
-    cfg.daemon.rate_hz = (10.0 * a.speed).clamp(10.0, 100.0);
-    cfg.daemon.log_level = "warn".into();
-    cfg.session.personality = a.personality.clone();
-    cfg.session.profile = a.profile.clone();
-    cfg.session.language = a.language.clone();
-    cfg.session.recipe = a.recipe.clone();
-    cfg.session.start = "immediately".into();
-    cfg.session.start_delay_s = 1.0;
-    cfg.check("demo options")
-        .map_err(|e| Failure::Input(e.to_string().replacen("demo options: `session.", "--", 1)))?;
     super::init_logging("warn");
 
     outln!(
             out,
         "sar-adapt demo: an {} Pepper plays the cooking quiz ({}, {}) with a simulated {} user, {}x faster than real time\n",
-        a.personality, a.recipe, a.language, a.profile, a.speed
+        personality, a.recipe, language, profile, a.speed
     );
     let stop = Arc::new(AtomicBool::new(false));
     let sim_opts = SimOptions {
         events: Some(format!("ipc://{}/events.sock", runtime.display())),
         commands: Some(format!("ipc://{}/commands.sock", runtime.display())),
-        user_model: a.profile.clone(),
+        user_model: profile.clone(),
         speed: a.speed,
         seed: a.seed,
         sessions: Some(1),
@@ -125,14 +138,13 @@ pub fn run(a: Args) -> Outcome {
     outln!(out);
     print_summary(&mut out, &s, &sim, elapsed, &summary);
     if a.keep {
+        let _ = tmp.keep();
         outln!(
             out,
             "\nsession record: {}  (draw it: sar-adapt report {} --out session.svg)",
             file.display(),
             file.display()
         );
-    } else {
-        let _ = std::fs::remove_dir_all(&dir);
     }
     out.finish()
 }

@@ -3,6 +3,7 @@
 //! policies at once, with paired differences and each one's gap to the
 //! best fixed table.
 
+use super::args;
 use super::out::{outln, Out};
 use super::{load_parts, Failure, Outcome};
 use crate::eval::{evaluate_with, EvalReport, Moments};
@@ -13,6 +14,7 @@ use crate::solve::{self, SolveConfig};
 use serde_json::json;
 
 #[derive(clap::Args, Debug)]
+#[command(allow_negative_numbers = true)]
 #[command(
     after_help = "All policies evaluated with the same --seed face the same simulated users \
 (common random numbers), so differences between them are the policies'; with several \
@@ -22,14 +24,15 @@ state -> action table (`sar-adapt solve`) and its share of the way from random t
 )]
 pub struct Args {
     /// Simulated user: `healthy`, `mci` or a path to a user-model TOML file.
-    #[arg(long = "user-model", value_name = "healthy|mci|PATH")]
+    #[arg(long = "user-model", value_name = "healthy|mci|PATH", value_parser = args::user_model)]
     user_model: String,
     /// A Q-table file, or a baseline: random, enthusiastic, neutral, stimulating, rule,
     /// stimulate-low. Repeat to compare policies.
     #[arg(
         long,
         required = true,
-        value_name = "FILE|random|enthusiastic|neutral|stimulating|rule|stimulate-low"
+        value_name = "FILE|random|enthusiastic|neutral|stimulating|rule|stimulate-low",
+        value_parser = args::policy
     )]
     policy: Vec<String>,
     /// Exact expectations instead of simulated sessions.
@@ -38,12 +41,12 @@ pub struct Args {
     /// Reward weights used to score the sessions (default: the shipped ones).
     #[arg(long, value_name = "PATH")]
     reward: Option<String>,
-    #[arg(long, default_value_t = 10_000)]
+    #[arg(long, default_value_t = 10_000, value_parser = args::int_in(1u32, 100_000_000))]
     sessions: u32,
     /// Questions per session.
-    #[arg(long, default_value_t = 8)]
+    #[arg(long, default_value_t = 8, value_parser = args::int_in(1u32, 1000))]
     questions: u32,
-    #[arg(long, default_value_t = 1, value_name = "N")]
+    #[arg(long, default_value_t = 1, value_name = "N", value_parser = args::int_in(0u64, u64::MAX))]
     seed: u64,
     /// Print one JSON object.
     #[arg(long)]
@@ -218,11 +221,8 @@ pub fn run(a: Args) -> Outcome {
             out,
             "{:<22} {:>24} {:>28} {:>8.4} {:>5.1}%  {:>10.3} {:>5.3} {:>5.3}  {}",
             name,
-            format!(
-                "{:.4} [{:.4}, {:.4}]",
-                r.mean_return, r.mean_return_ci95[0], r.mean_return_ci95[1]
-            ),
-            format!("{:+.4} [{:+.4}, {:+.4}]", d[0], d[1], d[2]),
+            ci_short(r.mean_return, r.mean_return_ci95, false),
+            ci_short(d[0], [d[1], d[2]], true),
             reference.best - r.mean_return,
             100.0 * reference.share(r.mean_return),
             r.mean_engagement,
@@ -322,7 +322,25 @@ fn exact_report(
 }
 
 fn ci(m: f64, c: [f64; 2]) -> String {
+    if c.iter().any(|v| v.is_nan()) {
+        return format!("{m:.4}  [undefined: one session gives no interval]");
+    }
     format!("{m:.4}  [{:.4}, {:.4}]", c[0], c[1])
+}
+
+/// `mean [lo, hi]` for the comparison table (`sign` for a difference).
+fn ci_short(m: f64, c: [f64; 2], sign: bool) -> String {
+    let f = |v: f64| {
+        if sign {
+            format!("{v:+.4}")
+        } else {
+            format!("{v:.4}")
+        }
+    };
+    if c.iter().any(|v| v.is_nan()) {
+        return format!("{} [undefined]", f(m));
+    }
+    format!("{} [{}, {}]", f(m), f(c[0]), f(c[1]))
 }
 
 fn print_report(out: &mut Out, r: &EvalReport, reference: &Reference) {

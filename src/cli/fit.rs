@@ -1,5 +1,6 @@
 //! `sar-adapt fit`: a user model fitted to session records.
 
+use super::args;
 use super::out::{outln, Out};
 use super::{Failure, Outcome};
 use crate::engagement::EngagementParams;
@@ -10,6 +11,7 @@ use serde_json::json;
 use std::path::PathBuf;
 
 #[derive(clap::Args, Debug)]
+#[command(allow_negative_numbers = true)]
 #[command(
     after_help = "SESSIONS are session files (JSON Lines, as the daemon writes them) or \
 directories of them. The model written loads wherever a user model does (`train`, `solve`, \
@@ -30,14 +32,14 @@ pub struct Args {
     #[arg(long, value_name = "P")]
     profile: Option<String>,
     /// Random starting points for EM.
-    #[arg(long, default_value_t = 8)]
+    #[arg(long, default_value_t = 8, value_parser = args::int_in(1u32, 1000))]
     restarts: u32,
-    #[arg(long = "max-iterations", default_value_t = 1000)]
+    #[arg(long = "max-iterations", default_value_t = 1000, value_parser = args::int_in(1u32, 100_000))]
     max_iterations: u32,
     /// Dirichlet pseudo-count added to every expected count (0: maximum likelihood).
-    #[arg(long = "pseudo-count", default_value_t = 0.5)]
+    #[arg(long = "pseudo-count", default_value_t = 0.5, value_parser = args::float_in(0.0, 100.0, false))]
     pseudo_count: f64,
-    #[arg(long, default_value_t = 1, value_name = "N")]
+    #[arg(long, default_value_t = 1, value_name = "N", value_parser = args::int_in(0u64, u64::MAX))]
     seed: u64,
     /// Leave response times out of the evidence about the hidden level.
     #[arg(long = "no-response")]

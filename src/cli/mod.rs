@@ -6,6 +6,7 @@
 
 use clap::{Parser, Subcommand};
 
+mod args;
 mod bench;
 pub mod bench_daemon;
 mod calibrate;
@@ -108,9 +109,14 @@ pub enum Command {
 pub fn main() -> i32 {
     let cli = match Cli::try_parse() {
         Ok(c) => c,
-        Err(e) => {
+        Err(e) if !e.use_stderr() => {
+            // --help, --version: clap's text, exit 0.
             let _ = e.print();
-            return if e.use_stderr() { 2 } else { 0 };
+            return 0;
+        }
+        Err(e) => {
+            eprintln!("sar-adapt: {}", usage_error_line(&e.render().to_string()));
+            return 2;
         }
     };
     let result = match cli.command {
@@ -136,6 +142,24 @@ pub fn main() -> i32 {
             f.code()
         }
     }
+}
+
+/// A usage error as the one line every other error is: clap's lines
+/// (the problem, the valid values, a tip, the usage) joined with "; ",
+/// without its pointer to `--help`.
+fn usage_error_line(text: &str) -> String {
+    let mut line = String::new();
+    for l in text
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty() && !l.starts_with("For more information"))
+    {
+        if !line.is_empty() {
+            line.push_str(if line.ends_with(':') { " " } else { "; " });
+        }
+        line.push_str(l);
+    }
+    line
 }
 
 /// Logs to stderr with simplelog; no timestamps of our own under journald

@@ -1,5 +1,6 @@
 //! `sar-adapt ope`: a new policy's return estimated from logged sessions.
 
+use super::args;
 use super::eval::{label, parse_policy};
 use super::out::{outln, Out};
 use super::{load_parts, Failure, Outcome};
@@ -12,6 +13,7 @@ use serde_json::json;
 use std::path::PathBuf;
 
 #[derive(clap::Args, Debug)]
+#[command(allow_negative_numbers = true)]
 #[command(
     after_help = "The sessions must record the probability of each action taken \
 (`action_prob`, written by a robot that explores); a record without it counts as a greedy \
@@ -26,25 +28,26 @@ pub struct Args {
     /// The policy to evaluate: a Q-table file or a baseline.
     #[arg(
         long,
-        value_name = "FILE|random|enthusiastic|neutral|stimulating|rule|stimulate-low"
+        value_name = "FILE|random|enthusiastic|neutral|stimulating|rule|stimulate-low",
+        value_parser = args::policy
     )]
     policy: String,
     /// The user model for the doubly robust estimate (default: fitted to the sessions).
-    #[arg(long = "user-model", value_name = "healthy|mci|PATH")]
+    #[arg(long = "user-model", value_name = "healthy|mci|PATH", value_parser = args::user_model)]
     user_model: Option<String>,
     /// Only sessions started with this user profile.
     #[arg(long, value_name = "P")]
     profile: Option<String>,
     /// Questions per session (sessions of another length are left out).
-    #[arg(long, default_value_t = 8)]
+    #[arg(long, default_value_t = 8, value_parser = args::int_in(1u32, 64))]
     questions: u32,
     /// Bootstrap resamples for the 95% intervals.
-    #[arg(long, default_value_t = 1000)]
+    #[arg(long, default_value_t = 1000, value_parser = args::int_in(0u32, 100_000))]
     bootstrap: u32,
     /// EM restarts when the model is fitted here.
-    #[arg(long, default_value_t = 4)]
+    #[arg(long, default_value_t = 4, value_parser = args::int_in(1u32, 1000))]
     restarts: u32,
-    #[arg(long, default_value_t = 1, value_name = "N")]
+    #[arg(long, default_value_t = 1, value_name = "N", value_parser = args::int_in(0u64, u64::MAX))]
     seed: u64,
     /// Print one JSON object.
     #[arg(long)]

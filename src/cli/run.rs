@@ -1,5 +1,6 @@
 //! `sar-adapt run`: the on-robot daemon.
 
+use super::args::{self, Language, LogLevel, Personality, Profile};
 use super::{Failure, Outcome};
 use crate::config::Config;
 use crate::daemon::{self, RunOptions};
@@ -7,14 +8,20 @@ use std::path::PathBuf;
 
 #[derive(clap::Args, Debug)]
 #[command(
-    after_help = "Every config key is documented, with its default, in assets/config/sar-adapt.toml. \
+    after_help = "Without --config the first of $XDG_CONFIG_HOME/sar-adapt/sar-adapt.toml (else \
+~/.config/sar-adapt/sar-adapt.toml) and /etc/sar-adapt/sar-adapt.toml that exists is read; with \
+neither, the defaults. Every config key is documented, with its default, in \
+assets/config/sar-adapt.toml (--print-default-config prints it). \
 Signals: SIGTERM/SIGINT end the session in progress and exit 0; SIGHUP re-reads the Q-tables. \
 Under systemd (Type=notify) it sends READY=1, STATUS= lines and, while its loop ticks, WATCHDOG=1."
 )]
 pub struct Args {
-    /// TOML config file (keys it does not set keep their defaults).
+    /// TOML config file (keys it does not set keep their defaults; default: searched, below).
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
+    /// Print the default config, every key documented, and exit.
+    #[arg(long, exclusive = true)]
+    print_default_config: bool,
     /// Override daemon.state_dir.
     #[arg(long, value_name = "DIR")]
     state_dir: Option<String>,
@@ -33,24 +40,24 @@ pub struct Args {
     /// Override daemon.rate_hz.
     #[arg(long, value_name = "HZ")]
     rate: Option<f64>,
-    /// Override session.personality (extrovert|introvert).
-    #[arg(long)]
-    personality: Option<String>,
-    /// Override session.profile (healthy|mci).
-    #[arg(long)]
-    profile: Option<String>,
-    /// Override session.language (it|en).
-    #[arg(long)]
-    language: Option<String>,
-    /// Override session.recipe.
-    #[arg(long)]
+    /// Override session.personality.
+    #[arg(long, value_enum)]
+    personality: Option<Personality>,
+    /// Override session.profile.
+    #[arg(long, value_enum)]
+    profile: Option<Profile>,
+    /// Override session.language.
+    #[arg(long, value_enum)]
+    language: Option<Language>,
+    /// Override session.recipe: a shipped recipe (pasta-al-pomodoro, tiramisu) or a recipe file.
+    #[arg(long, value_parser = args::recipe)]
     recipe: Option<String>,
     /// Override daemon.time_scale (simulation only).
     #[arg(long, value_name = "N")]
     time_scale: Option<f64>,
     /// Override daemon.log_level.
-    #[arg(long, value_name = "LEVEL")]
-    log_level: Option<String>,
+    #[arg(long, value_enum)]
+    log_level: Option<LogLevel>,
     /// Exit after this many sessions.
     #[arg(long, value_name = "N")]
     sessions: Option<u64>,
@@ -67,7 +74,11 @@ pub struct Args {
 
 /// Applies command-line overrides, then re-checks the result.
 fn configure(a: &Args) -> Result<Config, Failure> {
-    let mut c = match &a.config {
+    let found = match &a.config {
+        Some(p) => Some(p.clone()),
+        None => find_config(&config_search_paths()),
+    };
+    let mut c = match &found {
         Some(p) => Config::load(p),
         None => Config::defaults(),
     }
@@ -82,11 +93,20 @@ fn configure(a: &Args) -> Result<Config, Failure> {
     set(&mut c.daemon.qtable_dir, &a.qtable_dir);
     set(&mut c.endpoints.events, &a.events);
     set(&mut c.endpoints.commands, &a.commands);
-    set(&mut c.session.personality, &a.personality);
-    set(&mut c.session.profile, &a.profile);
-    set(&mut c.session.language, &a.language);
+    set(
+        &mut c.session.personality,
+        &a.personality.as_ref().map(args::label),
+    );
+    set(&mut c.session.profile, &a.profile.as_ref().map(args::label));
+    set(
+        &mut c.session.language,
+        &a.language.as_ref().map(args::label),
+    );
     set(&mut c.session.recipe, &a.recipe);
-    set(&mut c.daemon.log_level, &a.log_level);
+    set(
+        &mut c.daemon.log_level,
+        &a.log_level.as_ref().map(args::label),
+    );
     if let Some(r) = a.rate {
         c.daemon.rate_hz = r;
     }
@@ -100,7 +120,41 @@ fn configure(a: &Args) -> Result<Config, Failure> {
     Ok(c)
 }
 
+/// Where `run` looks for its config without `--config`, in order: the
+/// user's (`$XDG_CONFIG_HOME`, else `~/.config`), then the system's.
+pub fn config_search_paths() -> Vec<PathBuf> {
+    let mut v = Vec::new();
+    let xdg = std::env::var_os("XDG_CONFIG_HOME")
+        .map(PathBuf::from)
+        .filter(|p| p.is_absolute())
+        .or_else(|| {
+            std::env::var_os("HOME")
+                .map(PathBuf::from)
+                .filter(|p| p.is_absolute())
+                .map(|h| h.join(".config"))
+        });
+    if let Some(x) = xdg {
+        v.push(x.join("sar-adapt/sar-adapt.toml"));
+    }
+    v.push(PathBuf::from("/etc/sar-adapt/sar-adapt.toml"));
+    v
+}
+
+/// The first of `paths` that exists (whatever it is: a directory or a
+/// FIFO there is then refused by the loader with one line, not skipped).
+pub fn find_config(paths: &[PathBuf]) -> Option<PathBuf> {
+    paths
+        .iter()
+        .find(|p| std::fs::symlink_metadata(p).is_ok())
+        .cloned()
+}
+
 pub fn run(a: Args) -> Outcome {
+    if a.print_default_config {
+        let mut out = super::out::Out::new();
+        super::out::outln!(out, "{}", crate::config::DEFAULT_CONFIG.trim_end());
+        return out.finish();
+    }
     let cfg = configure(&a)?;
     super::init_logging(&cfg.daemon.log_level);
     let opts = RunOptions {

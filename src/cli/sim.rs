@@ -1,11 +1,13 @@
 //! `sar-adapt sim`: a simulated Pepper (stand-in for the NAOqi shim) with a
 //! simulated user in front of it; see [`crate::sim`].
 
+use super::args;
 use super::{Failure, Outcome};
 use crate::sim::{self, SimOptions};
 use std::path::PathBuf;
 
 #[derive(clap::Args, Debug)]
+#[command(allow_negative_numbers = true)]
 #[command(
     after_help = "Start it beside `sar-adapt run` (either may start first). The endpoints default \
 to the daemon's: ipc sockets events.sock and commands.sock in its runtime directory. \
@@ -22,17 +24,18 @@ pub struct Args {
     #[arg(
         long = "user-model",
         default_value = "healthy",
-        value_name = "healthy|mci|PATH"
+        value_name = "healthy|mci|PATH",
+        value_parser = args::user_model
     )]
     user_model: String,
     /// Time scale: every simulated duration is divided by N (heartbeats stay real-time).
-    #[arg(long, default_value_t = 1.0, value_name = "N")]
+    #[arg(long, default_value_t = 1.0, value_name = "N", value_parser = args::float_in(0.01, 1000.0, false))]
     speed: f64,
     /// Random seed of the simulated user.
-    #[arg(long, default_value_t = 1, value_name = "N")]
+    #[arg(long, default_value_t = 1, value_name = "N", value_parser = args::int_in(0u64, u64::MAX))]
     seed: u64,
     /// Exit after N sessions (goodbye utterances); default: run until SIGINT/SIGTERM.
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", value_parser = args::int_in(1u32, u32::MAX))]
     sessions: Option<u32>,
     /// Print a live transcript of the conversation to stdout.
     #[arg(long)]

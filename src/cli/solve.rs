@@ -1,6 +1,7 @@
 //! `sar-adapt solve`: the best fixed state -> action table under exact
 //! evaluation, written as a Q-table, with the two upper bounds.
 
+use super::args;
 use super::out::{outln, Out};
 use super::{load_parts, Failure, Outcome};
 use crate::exact;
@@ -10,6 +11,7 @@ use serde_json::json;
 use std::path::PathBuf;
 
 #[derive(clap::Args, Debug)]
+#[command(allow_negative_numbers = true)]
 #[command(
     after_help = "The table's values are the change in exact expected return if the robot \
 took that action in that state instead (0 for the chosen action), so the daemon runs it as any \
@@ -18,21 +20,21 @@ whole session (bracketed: the best history-dependent policy lies between the two
 )]
 pub struct Args {
     /// Simulated user: `healthy`, `mci` or a path to a user-model TOML file (e.g. from `fit`).
-    #[arg(long = "user-model", value_name = "healthy|mci|PATH")]
+    #[arg(long = "user-model", value_name = "healthy|mci|PATH", value_parser = args::user_model)]
     user_model: String,
     /// Reward weights (default: the shipped ones).
     #[arg(long, value_name = "PATH")]
     reward: Option<String>,
     /// Questions per session.
-    #[arg(long, default_value_t = 8)]
+    #[arg(long, default_value_t = 8, value_parser = args::int_in(1u32, 64))]
     questions: u32,
     /// Random starting tables for the search (besides fixed actions and rules).
-    #[arg(long, default_value_t = 24)]
+    #[arg(long, default_value_t = 24, value_parser = args::int_in(0u32, 10_000))]
     restarts: u32,
-    #[arg(long, default_value_t = 1, value_name = "N")]
+    #[arg(long, default_value_t = 1, value_name = "N", value_parser = args::int_in(0u64, u64::MAX))]
     seed: u64,
     /// Resolution of the belief-simplex triangulation for the whole-session bound.
-    #[arg(long, default_value_t = 48)]
+    #[arg(long, default_value_t = 48, value_parser = args::int_in(2usize, 400))]
     grid: usize,
     /// Where to write the table.
     #[arg(long, value_name = "FILE")]

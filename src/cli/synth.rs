@@ -1,5 +1,6 @@
 //! `sar-adapt synth`: session records simulated from the learning side.
 
+use super::args;
 use super::eval::parse_policy;
 use super::out::{outln, Out};
 use super::{load_parts, Failure, Outcome};
@@ -9,6 +10,7 @@ use crate::policy::Policy;
 use std::path::PathBuf;
 
 #[derive(clap::Args, Debug)]
+#[command(allow_negative_numbers = true)]
 #[command(
     after_help = "Writes one JSON Lines file per session, in the daemon's format, as a \
 robot running POLICY with epsilon-greedy exploration would record them (each action's \
@@ -17,23 +19,24 @@ The users are the trainer's simulated users, not the simulated Pepper's."
 )]
 pub struct Args {
     /// Simulated user: `healthy`, `mci` or a path to a user-model TOML file.
-    #[arg(long = "user-model", value_name = "healthy|mci|PATH")]
+    #[arg(long = "user-model", value_name = "healthy|mci|PATH", value_parser = args::user_model)]
     user_model: String,
     /// The logging policy: a Q-table file or a baseline.
     #[arg(
         long,
-        value_name = "FILE|random|enthusiastic|neutral|stimulating|rule|stimulate-low"
+        value_name = "FILE|random|enthusiastic|neutral|stimulating|rule|stimulate-low",
+        value_parser = args::policy
     )]
     policy: String,
     /// Exploration: a uniformly random action with this probability.
-    #[arg(long, default_value_t = 0.2)]
+    #[arg(long, default_value_t = 0.2, value_parser = args::float_in(0.0, 1.0, false))]
     epsilon: f64,
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, default_value_t = 100, value_parser = args::int_in(1u32, 1_000_000))]
     sessions: u32,
     /// Questions per session.
-    #[arg(long, default_value_t = 8)]
+    #[arg(long, default_value_t = 8, value_parser = args::int_in(1u32, 64))]
     questions: u32,
-    #[arg(long, default_value_t = 1, value_name = "N")]
+    #[arg(long, default_value_t = 1, value_name = "N", value_parser = args::int_in(0u64, u64::MAX))]
     seed: u64,
     /// The directory to write the session files to.
     #[arg(long, value_name = "DIR")]

@@ -1,5 +1,6 @@
 //! `sar-adapt train`: the paper's Q-learning against a simulated user.
 
+use super::args;
 use super::out::{outln, Out};
 use super::{load_env, Failure, Outcome};
 use crate::svg::{self, Panel, Series, PALETTE};
@@ -8,39 +9,40 @@ use std::fmt::Write as _;
 use std::path::PathBuf;
 
 #[derive(clap::Args, Debug)]
+#[command(allow_negative_numbers = true)]
 #[command(
     after_help = "Defaults are the paper's (Zedda et al., section 2.3). Give --user-model and \
 --out twice (e.g. healthy and mci) to train both with the same settings and plot them together."
 )]
 pub struct Args {
     /// Simulated user: `healthy`, `mci` (shipped) or a path to a user-model TOML file.
-    #[arg(long = "user-model", required = true, value_name = "healthy|mci|PATH")]
+    #[arg(long = "user-model", required = true, value_name = "healthy|mci|PATH", value_parser = args::user_model)]
     user_model: Vec<String>,
     /// Reward weights (default: the shipped assets/reward.toml).
     #[arg(long, value_name = "PATH")]
     reward: Option<String>,
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, default_value_t = 100, value_parser = args::int_in(1u32, 1_000_000))]
     epochs: u32,
     /// Episodes (simulated sessions) per epoch.
-    #[arg(long, default_value_t = 35)]
+    #[arg(long, default_value_t = 35, value_parser = args::int_in(1u32, 1_000_000))]
     episodes: u32,
     /// Questions per episode.
-    #[arg(long, default_value_t = 8)]
+    #[arg(long, default_value_t = 8, value_parser = args::int_in(1u32, 1_000_000))]
     questions: u32,
     /// Learning rate.
-    #[arg(long, default_value_t = 0.8)]
+    #[arg(long, default_value_t = 0.8, value_parser = args::float_in(0.0, 1.0, true))]
     alpha: f64,
     /// Discount factor.
-    #[arg(long, default_value_t = 0.05)]
+    #[arg(long, default_value_t = 0.05, value_parser = args::float_in(0.0, 1.0, false))]
     gamma: f64,
     /// Initial exploration rate of the epsilon-greedy policy.
-    #[arg(long, default_value_t = 0.2)]
+    #[arg(long, default_value_t = 0.2, value_parser = args::float_in(0.0, 1.0, false))]
     epsilon: f64,
     /// Per-epoch multiplier of epsilon (exponential decay).
-    #[arg(long = "epsilon-decay", default_value_t = 0.97, value_name = "R")]
+    #[arg(long = "epsilon-decay", default_value_t = 0.97, value_name = "R", value_parser = args::float_in(0.0, 1.0, true))]
     epsilon_decay: f64,
     /// Random seed; the same seed and inputs give a byte-identical file.
-    #[arg(long, default_value_t = 1, value_name = "N")]
+    #[arg(long, default_value_t = 1, value_name = "N", value_parser = args::int_in(0u64, u64::MAX))]
     seed: u64,
     /// Where to write the Q-table (once per --user-model).
     #[arg(long, required = true, value_name = "FILE")]

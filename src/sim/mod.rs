@@ -328,7 +328,14 @@ struct Active {
 pub struct SimUser {
     model: UserModel,
     compiled: CompiledUser,
+    /// The person's decisions: hidden level, observations, answers, timings.
     rng: Rng,
+    /// The per-frame sensor noise, apart from `rng`: how many frames fit
+    /// in a wait depends on the wall clock, so noise drawn from `rng` would
+    /// change the person's later decisions with the timing. Restarted at
+    /// each question, so a seed gives the same readings from its start.
+    noise: Rng,
+    seed: u64,
     scale: f64,
     wall_base: f64,
     clock: Duration,
@@ -361,6 +368,9 @@ pub struct SimUser {
     /// Where the person looks during a calibration (after its prompt).
     calibration: Option<Gaze>,
 }
+
+/// The stream of [`Rng::stream`] the sensor noise comes from.
+const NOISE_STREAM: u64 = 0x6e6f_6973_6500_0000;
 
 fn level(i: usize) -> Engagement {
     Engagement::from_index(i).unwrap_or(Engagement::Medium)
@@ -474,6 +484,8 @@ impl SimUser {
             model: model.clone(),
             compiled,
             rng,
+            noise: Rng::stream(seed, NOISE_STREAM),
+            seed,
             scale,
             wall_base: if wall_base.is_finite() {
                 wall_base
@@ -1094,6 +1106,10 @@ impl SimUser {
             }
         }
         let l = self.hidden;
+        self.noise = Rng::stream(
+            self.seed,
+            NOISE_STREAM ^ (u64::from(self.session) << 16 | q as u64 & 0xffff),
+        );
         let i = self.compiled.observe(l.index(), &mut self.rng);
         let obs = Observation::from_index(i).unwrap_or(Observation {
             gaze: Gaze::Robot,
@@ -1364,8 +1380,8 @@ impl SimUser {
             }
             self.dropout_until = None;
         }
-        if self.rng.chance(DROPOUT_START) {
-            let d = 0.35 + 0.3 * self.rng.f64();
+        if self.noise.chance(DROPOUT_START) {
+            let d = 0.35 + 0.3 * self.noise.f64();
             self.dropout_until = Some(t + self.scaled(d));
             return true;
         }
@@ -1408,12 +1424,12 @@ impl SimUser {
             .map(|tr| (tr.gaze, tr.smile, true))
             .or(self.calibration.map(|g| (g, Smile::None, false)));
         if let (Some((gaze, smile, glances)), false) = (shown, lost) {
-            let g = if !glances || self.rng.chance(SHOWN_SHARE) {
+            let g = if !glances || self.noise.chance(SHOWN_SHARE) {
                 gaze
             } else {
-                Gaze::ALL[self.rng.below(Gaze::COUNT as u32) as usize % Gaze::COUNT]
+                Gaze::ALL[self.noise.below(Gaze::COUNT as u32) as usize % Gaze::COUNT]
             };
-            let (head, eyes) = gaze_reading(&mut self.rng, g, self.signs);
+            let (head, eyes) = gaze_reading(&mut self.noise, g, self.signs);
             self.event(
                 out,
                 t,
@@ -1422,9 +1438,9 @@ impl SimUser {
             );
             let (yaw, pitch) = (eyes[0], eyes[1]);
             let score = if g == Gaze::Robot {
-                self.rng.normal(0.85, 0.07)
+                self.noise.normal(0.85, 0.07)
             } else {
-                self.rng.normal(0.15, 0.08)
+                self.noise.normal(0.15, 0.08)
             };
             let score = score.clamp(0.0, 1.0);
             self.event(
@@ -1446,19 +1462,19 @@ impl SimUser {
                 Value::from(score),
             );
             if n % 2 == 1 {
-                let s = if self.rng.chance(0.9) {
+                let s = if self.noise.chance(0.9) {
                     smile
                 } else {
                     lower(smile)
                 };
                 let degree = self
-                    .rng
+                    .noise
                     .normal(smile_center(s), SMILE_NOISE_SD)
                     .clamp(0.0, 1.0);
-                let confidence = if self.rng.chance(0.08) {
-                    0.1 + 0.25 * self.rng.f64()
+                let confidence = if self.noise.chance(0.08) {
+                    0.1 + 0.25 * self.noise.f64()
                 } else {
-                    self.rng.normal(0.8, 0.06).clamp(0.0, 1.0)
+                    self.noise.normal(0.8, 0.06).clamp(0.0, 1.0)
                 };
                 self.event(
                     out,
@@ -1468,7 +1484,7 @@ impl SimUser {
                 );
             }
         }
-        let jitter = 0.9 + 0.2 * self.rng.f64();
+        let jitter = 0.9 + 0.2 * self.noise.f64();
         let step = self.scaled(FRAME_S * jitter).max(MIN_FRAME);
         self.schedule(t + step, Job::Frame { n: n + 1 });
     }
@@ -1477,9 +1493,9 @@ impl SimUser {
     fn face_value(&mut self, ts: f64) -> Value {
         let sec = ts.floor();
         let usec = ((ts - sec) * 1e6).clamp(0.0, 999_999.0) as i64;
-        let alpha = self.rng.normal(0.0, 0.03);
-        let beta = self.rng.normal(-0.05, 0.03);
-        let size = self.rng.normal(0.2, 0.01).clamp(0.05, 0.5);
+        let alpha = self.noise.normal(0.0, 0.03);
+        let beta = self.noise.normal(-0.05, 0.03);
+        let size = self.noise.normal(0.2, 0.01).clamp(0.05, 0.5);
         let pts = |k: usize, x: f64, y: f64| -> Value {
             Value::Array(
                 (0..k)
@@ -2123,6 +2139,11 @@ mod tests {
     }
 
     fn script(seed: u64) -> Vec<(Duration, ShimMessage)> {
+        script_waiting(seed, 1500)
+    }
+
+    /// The script of [`script`], waiting `wait_ms` after each command.
+    fn script_waiting(seed: u64, wait_ms: u64) -> Vec<(Duration, ShimMessage)> {
         let r = recipe();
         let mut s = SimUser::new(&healthy(), seed, 5.0, 100.0);
         let mut log = Vec::new();
@@ -2130,7 +2151,7 @@ mod tests {
         let mut id = 0;
         let next = |s: &mut SimUser, m: DaemonMessage, t: &mut Duration, log: &mut Vec<_>| {
             cmd(s, m, *t, log);
-            let to = *t + ms_(1500);
+            let to = *t + ms_(wait_ms);
             run(s, *t, to, log);
             *t = to + ms_(1);
         };
@@ -2345,6 +2366,36 @@ mod tests {
         assert!(a.len() > 200, "{} messages", a.len());
         assert_eq!(a, script(42));
         assert_ne!(a, script(43));
+    }
+
+    #[test]
+    fn the_persons_answers_do_not_depend_on_how_many_frames_were_sent() {
+        // Over a network the number of perception frames between two
+        // commands depends on the wall clock; what the person does must not.
+        let (a, b) = (script_waiting(42, 1500), script_waiting(42, 2300));
+        let frames = |l: &[(Duration, ShimMessage)]| {
+            l.iter()
+                .filter(
+                    |(_, m)| matches!(m, ShimMessage::Event { key, .. } if key == "FaceDetected"),
+                )
+                .count()
+        };
+        assert!(
+            frames(&b) > frames(&a) + 100,
+            "{} {}",
+            frames(&a),
+            frames(&b)
+        );
+        // (Each answer is raised twice, as NAOqi does; the copy can fall
+        // after the end of a short wait.)
+        let heard = |l: &[(Duration, ShimMessage)]| -> Vec<Vec<(String, f32)>> {
+            let mut v: Vec<_> = words(l).into_iter().map(|(_, w)| w).collect();
+            v.dedup();
+            v
+        };
+        assert!(heard(&a).len() >= 4, "{:?}", heard(&a));
+        assert_eq!(heard(&a), heard(&b));
+        assert_ne!(heard(&a), heard(&script_waiting(43, 1500)));
     }
 
     #[test]
