@@ -9,6 +9,9 @@
 #                           personalities, recipes, config, shim)
 #     systemd/...           the units (system, user/, autoload/)
 #     doc/README.md         the crate's README, when there is one
+#     doc/LICENSE, doc/CITATION.cff
+#     share/man/man1/       sar-adapt.1 and a page per subcommand (sar-adapt man)
+#     share/completions/    bash, zsh and fish completions (sar-adapt completions)
 #     VERSION, SHA256SUMS
 #
 #   cross/bundle.sh [--out-dir DIR]
@@ -63,6 +66,22 @@ chmod 755 "$D/install.sh"
 cp -R "$ASSETS/." "$D/assets/"
 cp -R "$ROOT/systemd/." "$D/systemd/"
 [ -f "$ROOT/README.md" ] && cp "$ROOT/README.md" "$D/doc/README.md"
+for f in LICENSE CITATION.cff; do
+    [ -f "$ROOT/$f" ] && cp "$ROOT/$f" "$D/doc/$f"
+done
+# Man pages and completions, generated from the CLI definition by the
+# shipped binary (an i686 binary runs on an x86_64 Linux host) or, where it
+# cannot run, by the host build of the same source.
+GEN=
+for b in "$BIN" "$ROOT/target/release/sar-adapt"; do
+    if [ -x "$b" ] && "$b" --version >/dev/null 2>&1; then GEN=$b; break; fi
+done
+[ -n "$GEN" ] || die "cannot run $BIN to generate the man pages and completions (build the host binary: cargo build --release)"
+mkdir -p "$D/share/man/man1" "$D/share/completions"
+"$GEN" man --out-dir "$D/share/man/man1"
+"$GEN" completions bash > "$D/share/completions/sar-adapt.bash"
+"$GEN" completions zsh > "$D/share/completions/_sar-adapt"
+"$GEN" completions fish > "$D/share/completions/sar-adapt.fish"
 echo "$VERSION" > "$D/VERSION"
 # Drop editor and build droppings that may sit in assets/.
 find "$D" \( -name '*~' -o -name '*.tmp' -o -name '.#*' -o -name '__pycache__' -o -name '*.pyc' \) -prune -exec rm -rf {} + 2>/dev/null || true

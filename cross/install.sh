@@ -169,11 +169,24 @@ cp -R "$SRC/systemd" "$P/share/sar-adapt.new/systemd"
 rm -rf "$P/share/sar-adapt"
 mv "$P/share/sar-adapt.new" "$P/share/sar-adapt"
 say "  installed $P/share/sar-adapt/ (assets, shim, unit files)"
-for d in "$SRC/doc/README.md" "$SRC/systemd/autoload/README.md"; do
+for d in "$SRC/doc/README.md" "$SRC/systemd/autoload/README.md" "$SRC/doc/LICENSE" "$SRC/doc/CITATION.cff"; do
     [ -f "$d" ] || continue
-    case $d in */autoload/*) n=autoload.md ;; *) n=README.md ;; esac
+    case $d in */autoload/*) n=autoload.md ;; *) n=${d##*/} ;; esac
     cp "$d" "$P/share/doc/sar-adapt/$n"
 done
+# Man pages and shell completions (generated from the CLI by bundle.sh).
+if [ -d "$SRC/share/man/man1" ]; then
+    mkdir -p "$P/share/man/man1"
+    cp "$SRC/share/man/man1/"*.1 "$P/share/man/man1/"
+    say "  installed $P/share/man/man1/ (man sar-adapt)"
+fi
+if [ -d "$SRC/share/completions" ]; then
+    mkdir -p "$P/share/bash-completion/completions" "$P/share/zsh/site-functions" "$P/share/fish/vendor_completions.d"
+    cp "$SRC/share/completions/sar-adapt.bash" "$P/share/bash-completion/completions/sar-adapt"
+    cp "$SRC/share/completions/_sar-adapt" "$P/share/zsh/site-functions/_sar-adapt"
+    cp "$SRC/share/completions/sar-adapt.fish" "$P/share/fish/vendor_completions.d/sar-adapt.fish"
+    say "  installed shell completions under $P/share/ (bash-completion, zsh, fish)"
+fi
 
 # --- config -----------------------------------------------------------------
 mkdir -p "$DESTDIR$CONFDIR"

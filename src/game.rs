@@ -427,6 +427,7 @@ impl Game {
             qtable_crc32: format!("{:08x}", ctx.table.checksum()),
             qtable_source: ctx.table.provenance.user_model.clone(),
             sar_adapt_version: crate::VERSION.to_string(),
+            commit: crate::COMMIT.map(str::to_string),
         })));
         g
     }

@@ -140,3 +140,10 @@ pub mod wire;
 
 /// This build's version, recorded in every Q-table it trains.
 pub const VERSION: &str = env!("CARGO_PKG_VERSION");
+
+/// The git commit this binary was built from (12 hex digits), if it was
+/// built from a git checkout (`build.rs`); `None` from a source tarball.
+pub const COMMIT: Option<&str> = option_env!("SAR_ADAPT_BUILD_COMMIT");
+
+/// `--version`'s text: the version and, when known, the commit.
+pub const LONG_VERSION: &str = env!("SAR_ADAPT_BUILD_VERSION");

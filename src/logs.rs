@@ -328,6 +328,7 @@ pub fn simulate(
             qtable_crc32: cfg.qtable_crc32.clone(),
             qtable_source: "simulated".into(),
             sar_adapt_version: crate::VERSION.into(),
+            commit: crate::COMMIT.map(str::to_string),
         }];
         let mut ep = env.reset(&mut rng);
         let (mut clock, mut score) = (t0 + 60.0, 0);

@@ -71,6 +71,11 @@ pub struct Provenance {
     pub user_model: String,
     pub hyperparameters: Hyperparameters,
     pub sar_adapt_version: String,
+    /// The git commit of the build that wrote the table, when known (an
+    /// optional trailing field: files without it load as before, and a
+    /// table without it is written byte for byte as before).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub commit: Option<String>,
 }
 
 /// Present in a table computed by `sar-adapt solve` rather than trained:
@@ -361,6 +366,7 @@ fn check_provenance(p: &Provenance) -> Result<(), QTableError> {
     for (name, v) in [
         ("user_model", &p.user_model),
         ("sar_adapt_version", &p.sar_adapt_version),
+        ("commit", p.commit.as_ref().unwrap_or(&String::new())),
     ] {
         if v.len() > MAX_NAME_BYTES || v.chars().any(char::is_control) {
             return Err(QTableError::Provenance(format!(
@@ -433,6 +439,7 @@ mod tests {
                 seed: 1,
             },
             sar_adapt_version: "0.1.0".into(),
+            commit: None,
         };
         let values = (0..270).map(|i| (i as f32 * 0.37).sin()).collect();
         QTable::from_values(prov, values).unwrap()

@@ -69,6 +69,10 @@ pub enum Record {
         qtable_crc32: String,
         qtable_source: String,
         sar_adapt_version: String,
+        /// The git commit of the daemon's build, when known (absent in
+        /// older files and from builds outside a git checkout).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        commit: Option<String>,
     },
     Question {
         session: String,

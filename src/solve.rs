@@ -279,6 +279,7 @@ pub fn to_qtable(
             seed: cfg.seed,
         },
         sar_adapt_version: crate::VERSION.to_string(),
+        commit: None,
     };
     let solved = Solved {
         method: format!(

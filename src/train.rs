@@ -196,6 +196,7 @@ pub fn to_qtable(trained: &Trained, cfg: &TrainConfig, user_model: &str) -> QTab
         user_model: user_model.to_string(),
         hyperparameters: cfg.hyperparameters(),
         sar_adapt_version: crate::VERSION.to_string(),
+        commit: None,
     };
     let values = trained.values.iter().map(|v| *v as f32).collect();
     QTable::from_values(prov.clone(), values).unwrap_or_else(|_| QTable::zeros(prov))

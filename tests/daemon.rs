@@ -184,6 +184,7 @@ fn always(action: Action) -> QTable {
         user_model: "healthy".into(),
         hyperparameters: sar_adapt::train::TrainConfig::default().hyperparameters(),
         sar_adapt_version: sar_adapt::VERSION.into(),
+        commit: None,
     };
     let mut v = vec![0.0f32; 270];
     for s in 0..90 {

@@ -508,6 +508,18 @@ fn bundle_install_and_reinstall_keep_user_config() {
     assert!(is_executable(&top.join("bin/sar-adapt-launch.sh")));
     assert!(top.join("install.sh").is_file());
     assert_eq!(read(&top.join("VERSION")).trim(), VERSION);
+    // Man pages and completions generated from the CLI, and the licence.
+    let man = read(&top.join("share/man/man1/sar-adapt.1"));
+    assert!(
+        man.contains(".TH sar-adapt 1") && man.contains("calibrate"),
+        "{man}"
+    );
+    assert!(read(&top.join("share/man/man1/sar-adapt-run.1")).contains("print\\-default\\-config"));
+    assert!(read(&top.join("share/completions/sar-adapt.bash")).contains("--user-model"));
+    assert!(read(&top.join("share/completions/_sar-adapt")).starts_with("#compdef sar-adapt"));
+    assert!(read(&top.join("share/completions/sar-adapt.fish")).contains("complete -c sar-adapt"));
+    assert!(read(&top.join("doc/LICENSE")).contains("MIT License"));
+    assert!(read(&top.join("doc/CITATION.cff")).contains("cff-version"));
     let assets = root().join("assets");
     let shipped = walk(&assets);
     assert!(!shipped.is_empty());
@@ -538,6 +550,11 @@ fn bundle_install_and_reinstall_keep_user_config() {
     let log = install(&top, &home, &[OsStr::new("--prefix"), prefix.as_os_str()]);
     eprintln!("{log}");
     assert_runs_version(&prefix.join("bin/sar-adapt"));
+    assert!(prefix.join("share/man/man1/sar-adapt.1").is_file());
+    assert!(prefix
+        .join("share/bash-completion/completions/sar-adapt")
+        .is_file());
+    assert!(prefix.join("share/doc/sar-adapt/LICENSE").is_file());
     assert!(is_executable(&prefix.join("bin/sar-adapt-launch.sh")));
     for rel in &shipped {
         assert!(

@@ -1337,6 +1337,7 @@ fn sample_qtable() -> QTable {
             seed: 42,
         },
         sar_adapt_version: sar_adapt::VERSION.into(),
+        commit: None,
     };
     QTable::from_values(prov, (0..270).map(|i| (i as f32 * 0.1).cos()).collect()).unwrap()
 }

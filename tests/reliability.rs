@@ -430,6 +430,7 @@ fn always(action: Action, seed: u64) -> QTable {
         user_model: "healthy".into(),
         hyperparameters: h,
         sar_adapt_version: sar_adapt::VERSION.into(),
+        commit: None,
     };
     let mut v = vec![0.0f32; State::COUNT * 3];
     for s in 0..State::COUNT {

@@ -116,6 +116,21 @@ fn fenced(command: &str, out: &str) -> String {
     format!("```text\n$ {command}\n{}```\n", out)
 }
 
+/// A `wrote FILE (N bytes, crc32 X)` line without its checksum: a table
+/// written by `train` or `solve` records the commit of the build, so its
+/// checksum changes with every commit while nothing else does.
+fn without_table_crc(out: &str) -> String {
+    out.lines()
+        .map(|l| match (l.starts_with("wrote "), l.find(", crc32 ")) {
+            (true, Some(i)) if l.ends_with(')') => {
+                format!("{}, crc32 of this build's file)", &l[..i])
+            }
+            _ => l.to_string(),
+        })
+        .map(|l| l + "\n")
+        .collect()
+}
+
 /// The command-output examples.
 fn examples(dir: &Path) -> Result<Vec<(String, String)>, String> {
     let tmp = std::env::temp_dir().join(format!("sar-figures-{}", std::process::id()));
@@ -131,7 +146,7 @@ fn examples(dir: &Path) -> Result<Vec<(String, String)>, String> {
             "train-example".to_string(),
             fenced(
                 "sar-adapt train --user-model mci --out mci.qtable            # the paper's settings",
-                &train,
+                &without_table_crc(&train),
             ),
         ));
         let inspect = run_self(dir, &["inspect", "assets/qtables/mci.qtable"])?;
@@ -175,7 +190,7 @@ fn examples(dir: &Path) -> Result<Vec<(String, String)>, String> {
             "solve-example".to_string(),
             fenced(
                 "sar-adapt solve --user-model mci --out mci-best.qtable",
-                &solve,
+                &without_table_crc(&solve),
             ),
         ));
         Ok(v)

@@ -40,7 +40,7 @@ pub fn run(a: Args) -> Outcome {
         let v = json!({
             "file": a.file.display().to_string(), "valid": true, "bytes": size,
             "crc32": format!("{:08x}", t.checksum()), "format_version": FORMAT_VERSION,
-            "user_model": t.provenance.user_model, "sar_adapt_version": t.provenance.sar_adapt_version,
+            "user_model": t.provenance.user_model, "sar_adapt_version": t.provenance.sar_adapt_version, "commit": t.provenance.commit,
             "hyperparameters": {
                 "epochs": h.epochs, "episodes": h.episodes, "questions": h.questions, "alpha": h.alpha,
                 "gamma": h.gamma, "epsilon": h.epsilon, "epsilon_decay": h.epsilon_decay, "seed": h.seed,
@@ -85,8 +85,13 @@ pub fn run(a: Args) -> Outcome {
     } else {
         outln!(
             out,
-            "trained by:  sar-adapt {}, seed {}, {} epochs x {} episodes x {} questions",
+            "trained by:  sar-adapt {}{}, seed {}, {} epochs x {} episodes x {} questions",
             t.provenance.sar_adapt_version,
+            t.provenance
+                .commit
+                .as_ref()
+                .map(|c| format!(" (commit {c})"))
+                .unwrap_or_default(),
             h.seed,
             h.epochs,
             h.episodes,

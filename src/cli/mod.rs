@@ -10,6 +10,7 @@ mod args;
 mod bench;
 pub mod bench_daemon;
 mod calibrate;
+mod completions;
 mod demo;
 mod eval;
 mod figures;
@@ -62,7 +63,7 @@ pub type Outcome = Result<(), Failure>;
 #[derive(Parser, Debug)]
 #[command(
     name = "sar-adapt",
-    version,
+    version = crate::LONG_VERSION,
     about = "Adaptive behaviour for a socially assistive robot (Pepper) in a cooking-quiz cognitive training",
     long_about = "Adaptive behaviour for a socially assistive robot (Pepper) in a cooking-quiz \
                   cognitive training: train a Q-learning policy against simulated users, inspect \
@@ -103,6 +104,10 @@ pub enum Command {
     Sim(sim::Args),
     /// Calibrate where the person looks, once per robot (takes the daemon's place while it runs).
     Calibrate(calibrate::Args),
+    /// Print shell completions (bash, zsh, fish, elvish, powershell), generated from this CLI.
+    Completions(completions::Args),
+    /// Print the man page (roff), generated from this CLI.
+    Man(completions::ManArgs),
 }
 
 /// Parses the arguments, runs the subcommand and returns the exit code.
@@ -134,6 +139,8 @@ pub fn main() -> i32 {
         Command::Report(a) => report::run(a),
         Command::Sim(a) => sim::run(a),
         Command::Calibrate(a) => calibrate::run(a),
+        Command::Completions(a) => completions::completions(a),
+        Command::Man(a) => completions::man(a),
     };
     match result {
         Ok(()) => 0,

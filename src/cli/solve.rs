@@ -69,13 +69,14 @@ pub fn run(a: Args) -> Outcome {
     let hidden = solve::hidden_level_bound(&d, a.questions);
     let memory = solve::memory_bound(&d, a.questions, a.grid);
     let ms = start.elapsed().as_secs_f64() * 1e3;
-    let table = solve::to_qtable(
+    let mut table = solve::to_qtable(
         &d,
         &sol,
         &cfg,
         &parts.model.name,
         Some((hidden, memory.upper)),
     );
+    table.provenance.commit = crate::COMMIT.map(str::to_string);
     table
         .save(&a.out)
         .map_err(|e| Failure::Runtime(format!("cannot write {}: {e}", a.out.display())))?;

@@ -81,7 +81,8 @@ pub fn run(a: Args) -> Outcome {
         let start = std::time::Instant::now();
         let trained = train::train(&env, &cfg);
         let ms = start.elapsed().as_secs_f64() * 1e3;
-        let table = train::to_qtable(&trained, &cfg, &model.name);
+        let mut table = train::to_qtable(&trained, &cfg, &model.name);
+        table.provenance.commit = crate::COMMIT.map(str::to_string);
         table
             .save(out)
             .map_err(|e| Failure::Runtime(format!("cannot write {}: {e}", out.display())))?;

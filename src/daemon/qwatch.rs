@@ -151,6 +151,7 @@ impl Tables {
                                     hyperparameters: crate::train::TrainConfig::default()
                                         .hyperparameters(),
                                     sar_adapt_version: crate::VERSION.into(),
+                                    commit: None,
                                 }),
                                 "zeros".to_string(),
                             )
