@@ -469,3 +469,31 @@ fn the_package_has_its_licence_citation_and_metadata() {
     let readme = std::fs::read_to_string(root.join("README.md")).unwrap();
     assert!(readme.contains("cargo install --path ."));
 }
+
+#[test]
+fn inspect_counts_only_the_states_that_can_occur() {
+    let q = common::repo().join("assets/qtables/mci.qtable");
+    let o = sar(&["inspect", q.to_str().unwrap()]);
+    let s = stdout(&o);
+    let line = s
+        .lines()
+        .find(|l| l.starts_with("greedy actions"))
+        .unwrap_or_else(|| panic!("no summary in {s}"));
+    let numbers: Vec<usize> = line
+        .split(|c: char| !c.is_ascii_digit())
+        .filter_map(|w| w.parse().ok())
+        .collect();
+    // "over the N states that can occur: enthusiastic a, neutral b, stimulating c"
+    assert_eq!(numbers.len(), 4, "{line}");
+    assert_eq!(numbers[1] + numbers[2] + numbers[3], numbers[0], "{line}");
+    let j: serde_json::Value =
+        serde_json::from_slice(&sar(&["inspect", "--json", q.to_str().unwrap()]).stdout).unwrap();
+    let occur = j["states"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|s| s["can_occur"] == true)
+        .count();
+    assert_eq!(occur, numbers[0]);
+    assert!(occur < 90, "{occur}");
+}

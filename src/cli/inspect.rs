@@ -27,6 +27,9 @@ pub fn run(a: Args) -> Outcome {
     let h = &t.provenance.hyperparameters;
     let size = t.to_bytes().len();
     let mut out = Out::new();
+    let excluded = crate::engagement::EngagementParams::builtin()
+        .map(|e| crate::exact::excluded_by_engagement(&e))
+        .unwrap_or_default();
     if a.json {
         let states: Vec<_> = State::all()
             .map(|s| {
@@ -34,6 +37,7 @@ pub fn run(a: Args) -> Outcome {
                     "index": s.index(), "gaze": s.gaze.label(), "smile": s.smile.label(),
                     "answer": s.answer.label(), "engagement": s.engagement.label(),
                     "q": t.q(s), "greedy": t.greedy(s).label(),
+                    "can_occur": !excluded.contains(&s.index()),
                 })
             })
             .collect();
@@ -106,6 +110,8 @@ pub fn run(a: Args) -> Outcome {
             h.epsilon_decay
         );
     }
+    // The summary counts only states that can occur: the engagement
+    // function excludes some whatever the user does.
     let mut counts = [0usize; 3];
     outln!(out);
     outln!(
@@ -123,7 +129,9 @@ pub fn run(a: Args) -> Outcome {
     for s in State::all() {
         let q = t.q(s);
         let g = t.greedy(s);
-        counts[g.index()] += 1;
+        if !excluded.contains(&s.index()) {
+            counts[g.index()] += 1;
+        }
         outln!(
             out,
             "{:>5}  {:<7} {:<8} {:<6} {:<10} {:>12.4} {:>9.4} {:>12.4}  {} ({})",
@@ -142,7 +150,8 @@ pub fn run(a: Args) -> Outcome {
     outln!(out);
     outln!(
         out,
-        "greedy actions: enthusiastic {} states, neutral {}, stimulating {}",
+        "greedy actions over the {} states that can occur: enthusiastic {}, neutral {}, stimulating {}",
+        State::COUNT - excluded.len(),
         counts[0],
         counts[1],
         counts[2]
@@ -151,9 +160,6 @@ pub fn run(a: Args) -> Outcome {
         .filter(|s| t.q(*s).iter().all(|v| *v == 0.0))
         .count();
     if unvisited > 0 {
-        let excluded = crate::engagement::EngagementParams::builtin()
-            .map(|e| crate::exact::excluded_by_engagement(&e))
-            .unwrap_or_default();
         let rows = |i: &[usize]| {
             i.iter()
                 .map(|x| x.to_string())
