@@ -681,10 +681,13 @@ fn outage_game(spec: &str, seed: u64) -> u64 {
         "{spec}: every question, in order"
     );
     // The cut one: said again by the NAOqi that came back, after "welcome back".
-    let i = u
-        .iter()
-        .position(|x| x["completed"] == true && x["text"] == cut[0]["text"])
-        .unwrap_or_else(|| panic!("{spec}: the cut utterance was never said again"));
+    // (Searched after the cut: the same phrase may have been said earlier.)
+    let at = u.iter().position(|x| x["completed"] == false).unwrap_or(0);
+    let i = at
+        + u[at..]
+            .iter()
+            .position(|x| x["completed"] == true && x["text"] == cut[0]["text"])
+            .unwrap_or_else(|| panic!("{spec}: the cut utterance was never said again"));
     assert_eq!(u[i]["naoqi"], 2, "{spec}");
     assert_eq!(u[i - 1]["stage"], "resumed", "{spec}: {}", u[i - 1]);
     read_json(&rig.summary())["robot_lost"]
