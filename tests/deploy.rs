@@ -348,10 +348,12 @@ fn install(top: &Path, home: &Path, args: &[&OsStr]) -> String {
 
 fn assert_runs_version(bin: &Path) {
     let (so, _) = run_ok(Command::new(bin).arg("--version"));
-    assert_eq!(
-        so.trim(),
-        format!("sar-adapt {VERSION}"),
-        "{} --version",
+    // The version, then the commit when built from a git checkout.
+    let v = so.trim();
+    assert!(
+        v == format!("sar-adapt {VERSION}")
+            || v.starts_with(&format!("sar-adapt {VERSION} (commit ")),
+        "{} --version: {v}",
         bin.display()
     );
 }

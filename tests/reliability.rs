@@ -3195,7 +3195,11 @@ fn fifos(_len: &Len) -> Row {
         logs(&tmp.0)
     );
     assert!(
-        log_shows(&log, "healthy.qtable: cannot read: is a FIFO, not a regular file; using the table built into this binary", Duration::from_secs(5)),
+        log_shows(
+            &log,
+            "healthy.qtable: is a FIFO, not a regular file; using the table built into this binary",
+            Duration::from_secs(5)
+        ),
         "{}",
         logs(&tmp.0)
     );
@@ -3211,11 +3215,7 @@ fn fifos(_len: &Len) -> Row {
     inputs += 1;
     assert!(
         log_shows(&log, "refused Q-table", Duration::from_secs(10))
-            && log_shows(
-                &log,
-                "mci.qtable: cannot read: is a FIFO",
-                Duration::from_secs(5)
-            ),
+            && log_shows(&log, "mci.qtable: is a FIFO", Duration::from_secs(5)),
         "{}",
         logs(&tmp.0)
     );
