@@ -199,6 +199,7 @@ mod tests {
             user_model: "test".into(),
             hyperparameters: crate::train::TrainConfig::default().hyperparameters(),
             sar_adapt_version: crate::VERSION.into(),
+            commit: None,
         })
     }
 

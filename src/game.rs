@@ -495,6 +495,7 @@ impl Game {
                 condition: Some(g.setup.study.condition.label().to_string()),
                 exploration: (g.setup.study.exploration > 0.0).then_some(g.setup.study.exploration),
             },
+            commit: crate::COMMIT.map(str::to_string),
         })));
         g
     }

@@ -329,6 +329,7 @@ pub fn simulate(
             qtable_source: "simulated".into(),
             sar_adapt_version: crate::VERSION.into(),
             study: Default::default(),
+            commit: crate::COMMIT.map(str::to_string),
         }];
         let mut ep = env.reset(&mut rng);
         let (mut clock, mut score) = (t0 + 60.0, 0);

@@ -98,6 +98,10 @@ pub enum Record {
         /// Who played and under which condition (absent in older files).
         #[serde(flatten)]
         study: StudyRecord,
+        /// The git commit of the daemon's build, when known (absent in
+        /// older files and from builds outside a git checkout).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        commit: Option<String>,
     },
     Question {
         session: String,

@@ -194,6 +194,7 @@ fn always(action: Action) -> QTable {
         user_model: "healthy".into(),
         hyperparameters: sar_adapt::train::TrainConfig::default().hyperparameters(),
         sar_adapt_version: sar_adapt::VERSION.into(),
+        commit: None,
     };
     let mut v = vec![0.0f32; 270];
     for s in 0..90 {
@@ -690,10 +691,13 @@ fn outage_game(spec: &str, seed: u64) -> u64 {
         "{spec}: every question, in order"
     );
     // The cut one: said again by the NAOqi that came back, after "welcome back".
-    let i = u
-        .iter()
-        .position(|x| x["completed"] == true && x["text"] == cut[0]["text"])
-        .unwrap_or_else(|| panic!("{spec}: the cut utterance was never said again"));
+    // (Searched after the cut: the same phrase may have been said earlier.)
+    let at = u.iter().position(|x| x["completed"] == false).unwrap_or(0);
+    let i = at
+        + u[at..]
+            .iter()
+            .position(|x| x["completed"] == true && x["text"] == cut[0]["text"])
+            .unwrap_or_else(|| panic!("{spec}: the cut utterance was never said again"));
     assert_eq!(u[i]["naoqi"], 2, "{spec}");
     assert_eq!(u[i - 1]["stage"], "resumed", "{spec}: {}", u[i - 1]);
     read_json(&rig.summary())["robot_lost"]

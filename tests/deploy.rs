@@ -351,10 +351,12 @@ fn install(top: &Path, home: &Path, args: &[&OsStr]) -> String {
 
 fn assert_runs_version(bin: &Path) {
     let (so, _) = run_ok(Command::new(bin).arg("--version"));
-    assert_eq!(
-        so.trim(),
-        format!("sar-adapt {VERSION}"),
-        "{} --version",
+    // The version, then the commit when built from a git checkout.
+    let v = so.trim();
+    assert!(
+        v == format!("sar-adapt {VERSION}")
+            || v.starts_with(&format!("sar-adapt {VERSION} (commit ")),
+        "{} --version: {v}",
         bin.display()
     );
 }
@@ -511,6 +513,18 @@ fn bundle_install_and_reinstall_keep_user_config() {
     assert!(is_executable(&top.join("bin/sar-adapt-launch.sh")));
     assert!(top.join("install.sh").is_file());
     assert_eq!(read(&top.join("VERSION")).trim(), VERSION);
+    // Man pages and completions generated from the CLI, and the licence.
+    let man = read(&top.join("share/man/man1/sar-adapt.1"));
+    assert!(
+        man.contains(".TH sar-adapt 1") && man.contains("calibrate"),
+        "{man}"
+    );
+    assert!(read(&top.join("share/man/man1/sar-adapt-run.1")).contains("print\\-default\\-config"));
+    assert!(read(&top.join("share/completions/sar-adapt.bash")).contains("--user-model"));
+    assert!(read(&top.join("share/completions/_sar-adapt")).starts_with("#compdef sar-adapt"));
+    assert!(read(&top.join("share/completions/sar-adapt.fish")).contains("complete -c sar-adapt"));
+    assert!(read(&top.join("doc/LICENSE")).contains("MIT License"));
+    assert!(read(&top.join("doc/CITATION.cff")).contains("cff-version"));
     let assets = root().join("assets");
     let shipped = walk(&assets);
     assert!(!shipped.is_empty());
@@ -541,6 +555,11 @@ fn bundle_install_and_reinstall_keep_user_config() {
     let log = install(&top, &home, &[OsStr::new("--prefix"), prefix.as_os_str()]);
     eprintln!("{log}");
     assert_runs_version(&prefix.join("bin/sar-adapt"));
+    assert!(prefix.join("share/man/man1/sar-adapt.1").is_file());
+    assert!(prefix
+        .join("share/bash-completion/completions/sar-adapt")
+        .is_file());
+    assert!(prefix.join("share/doc/sar-adapt/LICENSE").is_file());
     assert!(is_executable(&prefix.join("bin/sar-adapt-launch.sh")));
     for rel in &shipped {
         assert!(

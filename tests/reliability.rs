@@ -430,6 +430,7 @@ fn always(action: Action, seed: u64) -> QTable {
         user_model: "healthy".into(),
         hyperparameters: h,
         sar_adapt_version: sar_adapt::VERSION.into(),
+        commit: None,
     };
     let mut v = vec![0.0f32; State::COUNT * 3];
     for s in 0..State::COUNT {
@@ -3194,7 +3195,11 @@ fn fifos(_len: &Len) -> Row {
         logs(&tmp.0)
     );
     assert!(
-        log_shows(&log, "healthy.qtable: cannot read: is a FIFO, not a regular file; using the table built into this binary", Duration::from_secs(5)),
+        log_shows(
+            &log,
+            "healthy.qtable: is a FIFO, not a regular file; using the table built into this binary",
+            Duration::from_secs(5)
+        ),
         "{}",
         logs(&tmp.0)
     );
@@ -3210,11 +3215,7 @@ fn fifos(_len: &Len) -> Row {
     inputs += 1;
     assert!(
         log_shows(&log, "refused Q-table", Duration::from_secs(10))
-            && log_shows(
-                &log,
-                "mci.qtable: cannot read: is a FIFO",
-                Duration::from_secs(5)
-            ),
+            && log_shows(&log, "mci.qtable: is a FIFO", Duration::from_secs(5)),
         "{}",
         logs(&tmp.0)
     );

@@ -27,6 +27,9 @@ pub fn run(a: Args) -> Outcome {
     let h = &t.provenance.hyperparameters;
     let size = t.to_bytes().len();
     let mut out = Out::new();
+    let excluded = crate::engagement::EngagementParams::builtin()
+        .map(|e| crate::exact::excluded_by_engagement(&e))
+        .unwrap_or_default();
     if a.json {
         let states: Vec<_> = State::all()
             .map(|s| {
@@ -34,13 +37,14 @@ pub fn run(a: Args) -> Outcome {
                     "index": s.index(), "gaze": s.gaze.label(), "smile": s.smile.label(),
                     "answer": s.answer.label(), "engagement": s.engagement.label(),
                     "q": t.q(s), "greedy": t.greedy(s).label(),
+                    "can_occur": !excluded.contains(&s.index()),
                 })
             })
             .collect();
         let v = json!({
             "file": a.file.display().to_string(), "valid": true, "bytes": size,
             "crc32": format!("{:08x}", t.checksum()), "format_version": FORMAT_VERSION,
-            "user_model": t.provenance.user_model, "sar_adapt_version": t.provenance.sar_adapt_version,
+            "user_model": t.provenance.user_model, "sar_adapt_version": t.provenance.sar_adapt_version, "commit": t.provenance.commit,
             "hyperparameters": {
                 "epochs": h.epochs, "episodes": h.episodes, "questions": h.questions, "alpha": h.alpha,
                 "gamma": h.gamma, "epsilon": h.epsilon, "epsilon_decay": h.epsilon_decay, "seed": h.seed,
@@ -85,8 +89,13 @@ pub fn run(a: Args) -> Outcome {
     } else {
         outln!(
             out,
-            "trained by:  sar-adapt {}, seed {}, {} epochs x {} episodes x {} questions",
+            "trained by:  sar-adapt {}{}, seed {}, {} epochs x {} episodes x {} questions",
             t.provenance.sar_adapt_version,
+            t.provenance
+                .commit
+                .as_ref()
+                .map(|c| format!(" (commit {c})"))
+                .unwrap_or_default(),
             h.seed,
             h.epochs,
             h.episodes,
@@ -101,6 +110,8 @@ pub fn run(a: Args) -> Outcome {
             h.epsilon_decay
         );
     }
+    // The summary counts only states that can occur: the engagement
+    // function excludes some whatever the user does.
     let mut counts = [0usize; 3];
     outln!(out);
     outln!(
@@ -118,7 +129,9 @@ pub fn run(a: Args) -> Outcome {
     for s in State::all() {
         let q = t.q(s);
         let g = t.greedy(s);
-        counts[g.index()] += 1;
+        if !excluded.contains(&s.index()) {
+            counts[g.index()] += 1;
+        }
         outln!(
             out,
             "{:>5}  {:<7} {:<8} {:<6} {:<10} {:>12.4} {:>9.4} {:>12.4}  {} ({})",
@@ -137,7 +150,8 @@ pub fn run(a: Args) -> Outcome {
     outln!(out);
     outln!(
         out,
-        "greedy actions: enthusiastic {} states, neutral {}, stimulating {}",
+        "greedy actions over the {} states that can occur: enthusiastic {}, neutral {}, stimulating {}",
+        State::COUNT - excluded.len(),
         counts[0],
         counts[1],
         counts[2]
@@ -146,9 +160,6 @@ pub fn run(a: Args) -> Outcome {
         .filter(|s| t.q(*s).iter().all(|v| *v == 0.0))
         .count();
     if unvisited > 0 {
-        let excluded = crate::engagement::EngagementParams::builtin()
-            .map(|e| crate::exact::excluded_by_engagement(&e))
-            .unwrap_or_default();
         let rows = |i: &[usize]| {
             i.iter()
                 .map(|x| x.to_string())

@@ -6,9 +6,11 @@
 
 use clap::{Parser, Subcommand};
 
+mod args;
 mod bench;
 pub mod bench_daemon;
 mod calibrate;
+mod completions;
 mod demo;
 mod eval;
 mod figures;
@@ -64,7 +66,7 @@ pub type Outcome = Result<(), Failure>;
 #[derive(Parser, Debug)]
 #[command(
     name = "sar-adapt",
-    version,
+    version = crate::LONG_VERSION,
     about = "Adaptive behaviour for a socially assistive robot (Pepper) in a cooking-quiz cognitive training",
     long_about = "Adaptive behaviour for a socially assistive robot (Pepper) in a cooking-quiz \
                   cognitive training: train a Q-learning policy against simulated users, inspect \
@@ -111,15 +113,24 @@ pub enum Command {
     Participants(participants::Args),
     /// Session records as data: `sessions export` to tidy CSV.
     Sessions(sessions::Args),
+    /// Print shell completions (bash, zsh, fish, elvish, powershell), generated from this CLI.
+    Completions(completions::Args),
+    /// Print the man page (roff), generated from this CLI.
+    Man(completions::ManArgs),
 }
 
 /// Parses the arguments, runs the subcommand and returns the exit code.
 pub fn main() -> i32 {
     let cli = match Cli::try_parse() {
         Ok(c) => c,
-        Err(e) => {
+        Err(e) if !e.use_stderr() => {
+            // --help, --version: clap's text, exit 0.
             let _ = e.print();
-            return if e.use_stderr() { 2 } else { 0 };
+            return 0;
+        }
+        Err(e) => {
+            eprintln!("sar-adapt: {}", usage_error_line(&e.render().to_string()));
+            return 2;
         }
     };
     let result = match cli.command {
@@ -140,6 +151,8 @@ pub fn main() -> i32 {
         Command::Preflight(a) => preflight::run(a),
         Command::Participants(a) => participants::run(a),
         Command::Sessions(a) => sessions::run(a),
+        Command::Completions(a) => completions::completions(a),
+        Command::Man(a) => completions::man(a),
     };
     match result {
         Ok(()) => 0,
@@ -148,6 +161,24 @@ pub fn main() -> i32 {
             f.code()
         }
     }
+}
+
+/// A usage error as the one line every other error is: clap's lines
+/// (the problem, the valid values, a tip, the usage) joined with "; ",
+/// without its pointer to `--help`.
+fn usage_error_line(text: &str) -> String {
+    let mut line = String::new();
+    for l in text
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty() && !l.starts_with("For more information"))
+    {
+        if !line.is_empty() {
+            line.push_str(if line.ends_with(':') { " " } else { "; " });
+        }
+        line.push_str(l);
+    }
+    line
 }
 
 /// Logs to stderr with simplelog; no timestamps of our own under journald
