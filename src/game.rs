@@ -82,10 +82,10 @@
 
 use crate::answer;
 use crate::engagement::EngagementParams;
+use crate::learn::qtable::QTable;
 use crate::model::{Action, Answer, Engagement, State};
 use crate::perception::{self, Perception};
 use crate::personality::{Personality, PersonalityProfile, PhrasePicker, Rendered, Stage};
-use crate::qtable::QTable;
 use crate::recipe::{Language, Recipe};
 use crate::rng::Rng;
 use crate::session::{AnswerRecord, Record, StateRecord};

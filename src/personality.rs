@@ -24,10 +24,10 @@
 //! the next even if the daemon crashes between them.
 
 use crate::assets::{self, AssetError, Checker, Source};
+use crate::learn::usermodel::PerAction;
 use crate::model::Action;
 use crate::recipe::{Language, PerLang};
 use crate::rng::splitmix64;
-use crate::usermodel::PerAction;
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, BTreeSet};
 use std::fmt;

@@ -4,8 +4,8 @@
 mod common;
 
 use common::*;
+use sar_adapt::learn::qtable::{Provenance, QTable};
 use sar_adapt::model::{Action, Answer, Engagement, Gaze, Smile, State};
-use sar_adapt::qtable::{Provenance, QTable};
 use sar_adapt::session::{self, Record};
 use std::time::Duration;
 
@@ -182,7 +182,7 @@ fn a_whole_game_for_each_personality_and_profile() {
 fn always(action: Action) -> QTable {
     let prov = Provenance {
         user_model: "healthy".into(),
-        hyperparameters: sar_adapt::train::TrainConfig::default().hyperparameters(),
+        hyperparameters: sar_adapt::learn::train::TrainConfig::default().hyperparameters(),
         sar_adapt_version: sar_adapt::VERSION.into(),
     };
     let mut v = vec![0.0f32; 270];

@@ -4,9 +4,9 @@
 
 use sar_adapt::engagement::EngagementParams;
 use sar_adapt::game::{BargeIn, Ctx, Effect, Game, Profile, Setup, Timing};
+use sar_adapt::learn::qtable::QTable;
 use sar_adapt::perception::{Perception, PerceptionConfig};
 use sar_adapt::personality::{Personality, PersonalityProfile};
-use sar_adapt::qtable::QTable;
 use sar_adapt::recipe::{Language, Recipe};
 use sar_adapt::session::Record;
 use sar_adapt::wire::{DaemonMessage, Meta, ReplyCode};

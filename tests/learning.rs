@@ -4,16 +4,16 @@
 //! acceptance comparison against the baselines.
 
 use sar_adapt::engagement::EngagementParams;
-use sar_adapt::env::Env;
-use sar_adapt::eval::{evaluate, evaluate_with, EvalReport};
-use sar_adapt::exact::{self, Dynamics};
+use sar_adapt::learn::env::Env;
+use sar_adapt::learn::eval::{evaluate, evaluate_with, EvalReport};
+use sar_adapt::learn::exact::{self, Dynamics};
+use sar_adapt::learn::policy::Policy;
+use sar_adapt::learn::qtable::QTable;
+use sar_adapt::learn::reward::Reward;
+use sar_adapt::learn::train::{self, TrainConfig};
+use sar_adapt::learn::usermodel::UserModel;
+use sar_adapt::learn::{fit, logs, solve};
 use sar_adapt::model::Action;
-use sar_adapt::policy::Policy;
-use sar_adapt::qtable::QTable;
-use sar_adapt::reward::Reward;
-use sar_adapt::train::{self, TrainConfig};
-use sar_adapt::usermodel::UserModel;
-use sar_adapt::{fit, logs, solve};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 

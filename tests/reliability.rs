@@ -26,8 +26,8 @@
 mod common;
 
 use common::*;
+use sar_adapt::learn::qtable::{Provenance, QTable};
 use sar_adapt::model::{Action, Schema, State};
-use sar_adapt::qtable::{Provenance, QTable};
 use sar_adapt::rng::Rng;
 use sar_adapt::session::{self, Record, SessionFile};
 use sar_adapt::wire::{self, DaemonMessage, ShimMessage};
@@ -424,7 +424,7 @@ fn median(v: &mut [f64]) -> f64 {
 /// A Q-table whose greedy action is `action` in every state; `seed` makes
 /// its checksum distinct.
 fn always(action: Action, seed: u64) -> QTable {
-    let mut h = sar_adapt::train::TrainConfig::default().hyperparameters();
+    let mut h = sar_adapt::learn::train::TrainConfig::default().hyperparameters();
     h.seed = seed;
     let prov = Provenance {
         user_model: "healthy".into(),
@@ -450,7 +450,7 @@ struct Payload {
 fn frame(version: u16, p: &Payload) -> Vec<u8> {
     let body = rmp_serde::to_vec(p).unwrap();
     let mut out = Vec::new();
-    out.extend_from_slice(sar_adapt::qtable::MAGIC);
+    out.extend_from_slice(sar_adapt::learn::qtable::MAGIC);
     out.extend_from_slice(&version.to_le_bytes());
     out.extend_from_slice(&(body.len() as u32).to_le_bytes());
     out.extend_from_slice(&body);
@@ -2263,7 +2263,11 @@ fn security_size_limits() -> u64 {
     // A 2 MB Q-table: refused at start (the built-in one is used, loudly) and when copied in.
     let q = tmp.path("q");
     std::fs::create_dir_all(&q).unwrap();
-    let big = [sar_adapt::qtable::MAGIC.as_slice(), &vec![0u8; 2 << 20]].concat();
+    let big = [
+        sar_adapt::learn::qtable::MAGIC.as_slice(),
+        &vec![0u8; 2 << 20],
+    ]
+    .concat();
     std::fs::write(q.join("healthy.qtable"), &big).unwrap();
     let cfg = tmp.path("q.toml");
     std::fs::write(&cfg, "[daemon]\nqtable_poll_s = 0.1\n").unwrap();
@@ -2296,7 +2300,7 @@ fn security_size_limits() -> u64 {
     let (st, _) = term(&mut d);
     assert!(st.is_some_and(|s| s.success()));
     let text = read();
-    let limit = sar_adapt::qtable::MAX_FILE_BYTES.to_string();
+    let limit = sar_adapt::learn::qtable::MAX_FILE_BYTES.to_string();
     assert!(
         text.lines().any(|l| l.contains("healthy.qtable")
             && l.contains(&limit)

@@ -8,11 +8,11 @@
 mod common;
 
 use common::*;
-use sar_adapt::exact::{self, Dynamics};
-use sar_adapt::policy::Policy;
-use sar_adapt::qtable::QTable;
+use sar_adapt::learn::exact::{self, Dynamics};
+use sar_adapt::learn::policy::Policy;
+use sar_adapt::learn::qtable::QTable;
+use sar_adapt::learn::usermodel::UserModel;
 use sar_adapt::session::{self, Record};
-use sar_adapt::usermodel::UserModel;
 use std::process::Command;
 use std::time::Duration;
 
@@ -136,7 +136,7 @@ fn record_fit_train_solve_ope_inspect_copy() {
     let truth_d = Dynamics::new(
         &UserModel::resolve("mci").unwrap(),
         &sar_adapt::engagement::EngagementParams::builtin().unwrap(),
-        &sar_adapt::reward::Reward::resolve(None).unwrap(),
+        &sar_adapt::learn::reward::Reward::resolve(None).unwrap(),
     );
     let table = QTable::load(&best).unwrap();
     let truth = exact::evaluate(

@@ -2,10 +2,10 @@
 //! medians (this machine is shared and noisy).
 
 use super::{load_env, Failure, Outcome};
-use crate::eval::evaluate;
-use crate::policy::Policy;
+use crate::learn::eval::evaluate;
+use crate::learn::policy::Policy;
+use crate::learn::train::{self, TrainConfig};
 use crate::rng::Rng;
-use crate::train::{self, TrainConfig};
 use serde_json::json;
 use std::time::Instant;
 
@@ -188,11 +188,11 @@ struct Study {
 }
 
 fn study_figures(repeat: u32) -> Result<Study, Failure> {
-    use crate::exact;
-    use crate::fit::{self, FitConfig};
-    use crate::logs::{self, SimulateConfig};
-    use crate::ope::{self, OpeConfig};
-    use crate::solve::{self, SolveConfig};
+    use crate::learn::exact;
+    use crate::learn::fit::{self, FitConfig};
+    use crate::learn::logs::{self, SimulateConfig};
+    use crate::learn::ope::{self, OpeConfig};
+    use crate::learn::solve::{self, SolveConfig};
     let parts = super::load_parts("mci", None)?;
     let d = parts.dynamics();
     let pi = exact::action_probs(&Policy::Rule);

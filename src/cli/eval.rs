@@ -5,11 +5,11 @@
 
 use super::out::{outln, Out};
 use super::{load_parts, Failure, Outcome};
-use crate::eval::{evaluate_with, EvalReport, Moments};
-use crate::exact::{self, Exact};
-use crate::policy::Policy;
-use crate::qtable::QTable;
-use crate::solve::{self, SolveConfig};
+use crate::learn::eval::{evaluate_with, EvalReport, Moments};
+use crate::learn::exact::{self, Exact};
+use crate::learn::policy::Policy;
+use crate::learn::qtable::QTable;
+use crate::learn::solve::{self, SolveConfig};
 use serde_json::json;
 
 #[derive(clap::Args, Debug)]

@@ -2,17 +2,17 @@
 //! regenerated; `--check` says which have gone stale, `--write` updates them.
 //!
 //! A figure is a block of the README between `<!-- figure NAME -->` and
-//! `<!-- /figure -->`. The tables come from [`crate::figures`]; the command
+//! `<!-- /figure -->`. The tables come from [`crate::learn::figures`]; the command
 //! examples are this binary's own output, run from the README's directory
 //! (timings, which no rerun repeats, are compared as `#`).
 
 use super::out::{outln, Out};
 use super::{Failure, Outcome};
 use crate::engagement::EngagementParams;
-use crate::figures::{self, FiguresConfig, Users};
-use crate::qtable::QTable;
-use crate::reward::Reward;
-use crate::usermodel::UserModel;
+use crate::learn::figures::{self, FiguresConfig, Users};
+use crate::learn::qtable::QTable;
+use crate::learn::reward::Reward;
+use crate::learn::usermodel::UserModel;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 

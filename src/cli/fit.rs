@@ -3,8 +3,8 @@
 use super::out::{outln, Out};
 use super::{Failure, Outcome};
 use crate::engagement::EngagementParams;
-use crate::fit::{self, FitConfig};
-use crate::logs;
+use crate::learn::fit::{self, FitConfig};
+use crate::learn::logs;
 use crate::model::{Action, Engagement};
 use serde_json::json;
 use std::path::PathBuf;

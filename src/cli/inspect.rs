@@ -3,8 +3,8 @@
 
 use super::out::{outln, Out};
 use super::{Failure, Outcome};
+use crate::learn::qtable::{QTable, FORMAT_VERSION};
 use crate::model::{Action, State};
-use crate::qtable::{QTable, FORMAT_VERSION};
 use serde_json::json;
 use std::path::PathBuf;
 
@@ -147,7 +147,7 @@ pub fn run(a: Args) -> Outcome {
         .count();
     if unvisited > 0 {
         let excluded = crate::engagement::EngagementParams::builtin()
-            .map(|e| crate::exact::excluded_by_engagement(&e))
+            .map(|e| crate::learn::exact::excluded_by_engagement(&e))
             .unwrap_or_default();
         let rows = |i: &[usize]| {
             i.iter()

@@ -169,34 +169,34 @@ pub fn init_logging(level: &str) {
 pub(crate) fn load_env(
     user_model: &str,
     reward: Option<&str>,
-) -> Result<(crate::usermodel::UserModel, crate::env::Env), Failure> {
+) -> Result<(crate::learn::usermodel::UserModel, crate::learn::env::Env), Failure> {
     let p = load_parts(user_model, reward)?;
-    let env = crate::env::Env::new(&p.model, &p.engagement, &p.reward);
+    let env = crate::learn::env::Env::new(&p.model, &p.engagement, &p.reward);
     Ok((p.model, env))
 }
 
 /// The three data files, for commands that need them apart.
 pub(crate) struct Parts {
-    pub model: crate::usermodel::UserModel,
+    pub model: crate::learn::usermodel::UserModel,
     pub engagement: crate::engagement::EngagementParams,
-    pub reward: crate::reward::Reward,
+    pub reward: crate::learn::reward::Reward,
 }
 
 impl Parts {
-    pub fn env(&self) -> crate::env::Env {
-        crate::env::Env::new(&self.model, &self.engagement, &self.reward)
+    pub fn env(&self) -> crate::learn::env::Env {
+        crate::learn::env::Env::new(&self.model, &self.engagement, &self.reward)
     }
-    pub fn dynamics(&self) -> crate::exact::Dynamics {
-        crate::exact::Dynamics::new(&self.model, &self.engagement, &self.reward)
+    pub fn dynamics(&self) -> crate::learn::exact::Dynamics {
+        crate::learn::exact::Dynamics::new(&self.model, &self.engagement, &self.reward)
     }
 }
 
 /// Loads a user model, the reward (default: shipped) and the engagement function.
 pub(crate) fn load_parts(user_model: &str, reward: Option<&str>) -> Result<Parts, Failure> {
-    let model = crate::usermodel::UserModel::resolve(user_model)
+    let model = crate::learn::usermodel::UserModel::resolve(user_model)
         .map_err(|e| Failure::Input(e.to_string()))?;
     let reward =
-        crate::reward::Reward::resolve(reward).map_err(|e| Failure::Input(e.to_string()))?;
+        crate::learn::reward::Reward::resolve(reward).map_err(|e| Failure::Input(e.to_string()))?;
     let engagement = crate::engagement::EngagementParams::builtin()
         .map_err(|e| Failure::Input(e.to_string()))?;
     Ok(Parts {

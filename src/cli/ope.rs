@@ -4,10 +4,10 @@ use super::eval::{label, parse_policy};
 use super::out::{outln, Out};
 use super::{load_parts, Failure, Outcome};
 use crate::engagement::EngagementParams;
-use crate::exact;
-use crate::fit::{self, FitConfig};
-use crate::logs;
-use crate::ope::{self, Interval, OpeConfig};
+use crate::learn::exact;
+use crate::learn::fit::{self, FitConfig};
+use crate::learn::logs;
+use crate::learn::ope::{self, Interval, OpeConfig};
 use serde_json::json;
 use std::path::PathBuf;
 
@@ -80,8 +80,8 @@ pub fn run(a: Args) -> Outcome {
                 ..FitConfig::default()
             };
             let f = fit::fit(&read.sessions, &eng, &cfg, "fitted").map_err(Failure::Input)?;
-            let reward =
-                crate::reward::Reward::resolve(None).map_err(|e| Failure::Input(e.to_string()))?;
+            let reward = crate::learn::reward::Reward::resolve(None)
+                .map_err(|e| Failure::Input(e.to_string()))?;
             (
                 format!("fitted to these {} sessions", f.sessions),
                 exact::Dynamics::new(&f.model, &eng, &reward),

@@ -3,9 +3,9 @@
 
 use super::out::{outln, Out};
 use super::{load_parts, Failure, Outcome};
-use crate::exact;
-use crate::policy::Policy;
-use crate::solve::{self, SolveConfig};
+use crate::learn::exact;
+use crate::learn::policy::Policy;
+use crate::learn::solve::{self, SolveConfig};
 use serde_json::json;
 use std::path::PathBuf;
 

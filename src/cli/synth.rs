@@ -3,9 +3,9 @@
 use super::eval::parse_policy;
 use super::out::{outln, Out};
 use super::{load_parts, Failure, Outcome};
-use crate::exact;
-use crate::logs::{self, SimulateConfig};
-use crate::policy::Policy;
+use crate::learn::exact;
+use crate::learn::logs::{self, SimulateConfig};
+use crate::learn::policy::Policy;
 use std::path::PathBuf;
 
 #[derive(clap::Args, Debug)]

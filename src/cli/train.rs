@@ -2,8 +2,8 @@
 
 use super::out::{outln, Out};
 use super::{load_env, Failure, Outcome};
+use crate::learn::train::{self, EpochMetrics, TrainConfig};
 use crate::svg::{self, Panel, Series, PALETTE};
-use crate::train::{self, EpochMetrics, TrainConfig};
 use std::fmt::Write as _;
 use std::path::PathBuf;
 

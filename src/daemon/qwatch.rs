@@ -15,7 +15,7 @@
 //! [`loader`](super::loader) thread, never on the loop's.
 
 use crate::game::Profile;
-use crate::qtable::QTable;
+use crate::learn::qtable::QTable;
 use log::{error, info, warn};
 use std::path::{Path, PathBuf};
 use std::time::SystemTime;
@@ -88,7 +88,7 @@ fn snapshot(path: &Path) -> Option<(Signature, Option<Vec<u8>>)> {
 /// The table from the snapshot's bytes when it has them, else read from
 /// `path` (a file over the snapshot size, or one that could not be read:
 /// `QTable::load` gives the size-limit or read error).
-fn load(path: &Path, bytes: Option<&[u8]>) -> Result<QTable, crate::qtable::QTableError> {
+fn load(path: &Path, bytes: Option<&[u8]>) -> Result<QTable, crate::learn::qtable::QTableError> {
     match bytes {
         Some(b) => QTable::from_bytes(b),
         None => QTable::load(path),
@@ -146,9 +146,9 @@ impl Tables {
                                 p.label()
                             );
                             (
-                                QTable::zeros(crate::qtable::Provenance {
+                                QTable::zeros(crate::learn::qtable::Provenance {
                                     user_model: p.label().into(),
-                                    hyperparameters: crate::train::TrainConfig::default()
+                                    hyperparameters: crate::learn::train::TrainConfig::default()
                                         .hyperparameters(),
                                     sar_adapt_version: crate::VERSION.into(),
                                 }),

@@ -91,10 +91,10 @@ pub mod shell;
 pub use shell::{run, SimOptions, SimSummary};
 
 use crate::answer;
+use crate::learn::usermodel::{CompiledUser, UserModel};
 use crate::model::{Action, Answer, Engagement, Gaze, Observation, Smile};
 use crate::recipe::{Language, Recipe};
 use crate::rng::Rng;
-use crate::usermodel::{CompiledUser, UserModel};
 use crate::wire::{DaemonMessage, Meta, ShimMessage, PROTOCOL_VERSION};
 use log::{info, warn};
 use rmpv::Value;

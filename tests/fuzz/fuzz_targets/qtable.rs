@@ -5,7 +5,7 @@
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use sar_adapt::qtable::QTable;
+use sar_adapt::learn::qtable::QTable;
 
 const HEADER: usize = 10;
 

@@ -14,8 +14,8 @@ use sar_adapt::assets::Source;
 use sar_adapt::engagement::EngagementParams;
 use sar_adapt::personality::PersonalityProfile;
 use sar_adapt::recipe::Recipe;
-use sar_adapt::reward::Reward;
-use sar_adapt::usermodel::UserModel;
+use sar_adapt::learn::reward::Reward;
+use sar_adapt::learn::usermodel::UserModel;
 use std::path::PathBuf;
 use std::sync::OnceLock;
 

@@ -13,11 +13,11 @@
 //! and all at once (each moved uniformly in `[-delta, delta]`, many draws).
 
 use crate::engagement::EngagementParams;
-use crate::exact::{self, ActionProbs, Decisions, Dynamics};
+use crate::learn::exact::{self, ActionProbs, Decisions, Dynamics};
+use crate::learn::reward::Reward;
+use crate::learn::usermodel::{LevelDist, UserModel};
 use crate::model::{Action, Engagement, Gaze, Smile, State};
-use crate::reward::Reward;
 use crate::rng::Rng;
-use crate::usermodel::{LevelDist, UserModel};
 
 const S: usize = State::COUNT;
 
@@ -286,7 +286,7 @@ pub fn losses(
         .map(|p| {
             let mut d = [0u8; S];
             for (slot, row) in d.iter_mut().zip(p.iter()) {
-                *slot = crate::qtable::argmax(&row.map(|x| x as f32)) as u8;
+                *slot = crate::learn::qtable::argmax(&row.map(|x| x as f32)) as u8;
             }
             d
         })

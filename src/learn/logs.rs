@@ -9,7 +9,7 @@
 //!   checked; a session with a record that does not check is skipped and
 //!   the reason counted, a torn last line (a crash) only loses that line.
 //! - [`simulate`] writes sessions in the same format from the learning
-//!   side: the simulated user of [`crate::env::Env`] played by a logging
+//!   side: the simulated user of [`crate::learn::env::Env`] played by a logging
 //!   policy that may explore (epsilon-greedy), with every probability
 //!   recorded. It is how the fitting and off-policy estimators are
 //!   validated against a known truth, and how a study can see what a
@@ -20,12 +20,12 @@
 //! has `Q` observations and `Q` actions; the last action's outcome is
 //! never observed (the game ends).
 
-use crate::env::Env;
-use crate::exact::ActionProbs;
+use crate::learn::env::Env;
+use crate::learn::exact::ActionProbs;
+use crate::learn::usermodel::UserModel;
 use crate::model::{Action, Answer, Engagement, Gaze, Observation, Smile, State};
 use crate::rng::Rng;
 use crate::session::{self, AnswerRecord, PerceptionSummary, Record, StateRecord};
-use crate::usermodel::UserModel;
 use std::path::{Path, PathBuf};
 
 /// Largest number of session files one command reads.
@@ -484,9 +484,9 @@ pub fn observation(step: &Step) -> Observation {
 mod tests {
     use super::*;
     use crate::engagement::EngagementParams;
-    use crate::exact;
-    use crate::policy::Policy;
-    use crate::reward::Reward;
+    use crate::learn::exact;
+    use crate::learn::policy::Policy;
+    use crate::learn::reward::Reward;
 
     fn env(m: &UserModel) -> Env {
         Env::new(

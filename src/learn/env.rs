@@ -16,10 +16,10 @@
 //! ```
 
 use crate::engagement::EngagementParams;
+use crate::learn::reward::Reward;
+use crate::learn::usermodel::{CompiledUser, UserModel};
 use crate::model::{Action, Engagement, Observation, State};
-use crate::reward::Reward;
 use crate::rng::Rng;
-use crate::usermodel::{CompiledUser, UserModel};
 
 /// A compiled environment: user model, engagement function and reward as
 /// lookup tables.

@@ -3,7 +3,7 @@
 //!
 //! - [`best_table`]: the best fixed state -> action table (what the robot
 //!   can run: the daemon looks one action up per state) under the exact
-//!   evaluation of [`crate::exact`]. Memoryless policies of a partially
+//!   evaluation of [`crate::learn::exact`]. Memoryless policies of a partially
 //!   observed process have no dynamic-programming solution, so this is a
 //!   search: local search (change one state's action while that raises
 //!   the exact expected return) from every fixed action, both rules and
@@ -28,10 +28,10 @@
 //! states no policy can reach), so the daemon's greedy lookup runs it
 //! unchanged and `inspect` shows what each choice is worth.
 
-use crate::exact::{self, Decisions, Dynamics};
+use crate::learn::exact::{self, Decisions, Dynamics};
+use crate::learn::policy::Policy;
+use crate::learn::qtable::{Hyperparameters, Provenance, QTable, Solved};
 use crate::model::{Action, Engagement, Observation, State};
-use crate::policy::Policy;
-use crate::qtable::{Hyperparameters, Provenance, QTable, Solved};
 use crate::rng::Rng;
 use serde::Serialize;
 
@@ -599,8 +599,8 @@ fn first_beliefs(d: &Dynamics) -> Vec<(f64, [f64; H], usize)> {
 mod tests {
     use super::*;
     use crate::engagement::EngagementParams;
-    use crate::reward::Reward;
-    use crate::usermodel::UserModel;
+    use crate::learn::reward::Reward;
+    use crate::learn::usermodel::UserModel;
 
     fn dynamics(name: &str) -> Dynamics {
         Dynamics::new(

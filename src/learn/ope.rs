@@ -3,7 +3,7 @@
 //! new table is copied to a robot.
 //!
 //! Each logged decision carries the probability `mu` the logging policy
-//! gave the action taken ([`crate::logs`]); the new policy gives it `pi`.
+//! gave the action taken ([`crate::learn::logs`]); the new policy gives it `pi`.
 //! With `w_t` the product of `pi / mu` over a session's decisions up to `t`:
 //!
 //! - **per-decision weighted importance sampling** (WIS):
@@ -30,8 +30,8 @@
 //! bootstraps over sessions (the model is held fixed, so they leave out
 //! its own estimation error).
 
-use crate::exact::{ActionProbs, Dynamics, Values};
-use crate::logs::Logged;
+use crate::learn::exact::{ActionProbs, Dynamics, Values};
+use crate::learn::logs::Logged;
 use crate::model::{Action, Engagement, Observation, State};
 use crate::rng::Rng;
 use serde::Serialize;
@@ -276,12 +276,12 @@ pub fn evaluate(
 mod tests {
     use super::*;
     use crate::engagement::EngagementParams;
-    use crate::env::Env;
-    use crate::exact;
-    use crate::logs::{simulate_logged, SimulateConfig};
-    use crate::policy::Policy;
-    use crate::reward::Reward;
-    use crate::usermodel::UserModel;
+    use crate::learn::env::Env;
+    use crate::learn::exact;
+    use crate::learn::logs::{simulate_logged, SimulateConfig};
+    use crate::learn::policy::Policy;
+    use crate::learn::reward::Reward;
+    use crate::learn::usermodel::UserModel;
 
     fn setup(name: &str) -> (UserModel, Env, Dynamics) {
         let m = UserModel::resolve(name).unwrap();

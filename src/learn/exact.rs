@@ -3,7 +3,7 @@
 //!
 //! A session has `Q` decisions over 90 observed states and 3 hidden levels,
 //! so the distribution over (hidden level, observed state) can be carried
-//! forward step by step, exactly as [`crate::env::Env`] draws them:
+//! forward step by step, exactly as [`crate::learn::env::Env`] draws them:
 //!
 //! ```text
 //! p0(h, s)   = initial[h] * O[h][o]             with s = (o, f(o, initial_level))
@@ -29,10 +29,10 @@
 //! epsilon-greedy policies are exact too.
 
 use crate::engagement::EngagementParams;
+use crate::learn::policy::Policy;
+use crate::learn::reward::Reward;
+use crate::learn::usermodel::UserModel;
 use crate::model::{Action, Engagement, Observation, State};
-use crate::policy::Policy;
-use crate::reward::Reward;
-use crate::usermodel::UserModel;
 use serde::Serialize;
 
 const H: usize = Engagement::COUNT;
@@ -218,7 +218,7 @@ pub fn decisions(policy: &Policy) -> Decisions {
     let mut d = [0u8; S];
     let p = action_probs(policy);
     for (slot, row) in d.iter_mut().zip(p.iter()) {
-        *slot = crate::qtable::argmax(&row.map(|x| x as f32)) as u8;
+        *slot = crate::learn::qtable::argmax(&row.map(|x| x as f32)) as u8;
     }
     d
 }
@@ -519,8 +519,8 @@ impl Values {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::env::Env;
-    use crate::eval;
+    use crate::learn::env::Env;
+    use crate::learn::eval;
 
     fn parts(name: &str) -> (UserModel, EngagementParams, Reward) {
         (

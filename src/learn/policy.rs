@@ -1,8 +1,8 @@
 //! Policies: the greedy policy of a Q-table (what the robot runs) and the
 //! baselines it is evaluated against. Pure: a state in, an action out.
 
+use crate::learn::qtable::QTable;
 use crate::model::{Action, Answer, Engagement, State};
-use crate::qtable::QTable;
 use crate::rng::Rng;
 
 /// A way of choosing the robot's action.

@@ -16,9 +16,9 @@
 //! bit, on every platform (f64 arithmetic in a fixed order, a specified
 //! generator). The inner loop allocates nothing.
 
-use crate::env::Env;
+use crate::learn::env::Env;
+use crate::learn::qtable::{Hyperparameters, Provenance, QTable};
 use crate::model::{Action, State};
-use crate::qtable::{Hyperparameters, Provenance, QTable};
 use crate::rng::Rng;
 
 /// Training settings; the defaults are the paper's.

@@ -14,9 +14,9 @@
 //! Each figure is a mean over sessions with a 95% normal-approximation
 //! confidence interval (mean +- 1.96 s / sqrt(n)).
 
-use crate::env::Env;
+use crate::learn::env::Env;
+use crate::learn::policy::Policy;
 use crate::model::Action;
-use crate::policy::Policy;
 use crate::rng::Rng;
 use serde::Serialize;
 

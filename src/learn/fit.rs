@@ -42,12 +42,12 @@
 //! action), which shows what the data could and could not say.
 
 use crate::engagement::{EngagementParams, PerLevel};
-use crate::logs::Logged;
-use crate::model::{Action, Answer, Engagement, Gaze, Observation, Smile};
-use crate::rng::Rng;
-use crate::usermodel::{
+use crate::learn::logs::Logged;
+use crate::learn::usermodel::{
     FitProvenance, GazeDist, LevelBehaviour, LevelDist, PerAction, Response, SmileDist, UserModel,
 };
+use crate::model::{Action, Answer, Engagement, Gaze, Observation, Smile};
+use crate::rng::Rng;
 use std::fmt::Write as _;
 
 const H: usize = Engagement::COUNT;
@@ -543,7 +543,7 @@ fn sequences(sessions: &[Logged], response: bool) -> Vec<Seq> {
                 .steps
                 .iter()
                 .map(|s| {
-                    let o = crate::logs::observation(s);
+                    let o = crate::learn::logs::observation(s);
                     let kind = match (o.answer, s.timed_out) {
                         (Answer::Right, _) => 0,
                         (Answer::Wrong, false) => 1,
@@ -931,11 +931,11 @@ pub fn to_toml(m: &UserModel, sources: &str) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::env::Env;
-    use crate::exact;
-    use crate::logs::{simulate_logged, SimulateConfig};
-    use crate::policy::Policy;
-    use crate::reward::Reward;
+    use crate::learn::env::Env;
+    use crate::learn::exact;
+    use crate::learn::logs::{simulate_logged, SimulateConfig};
+    use crate::learn::policy::Policy;
+    use crate::learn::reward::Reward;
 
     fn logs(model: &str, n: u32, epsilon: f64, seed: u64) -> (UserModel, Vec<Logged>) {
         let m = UserModel::resolve(model).unwrap();

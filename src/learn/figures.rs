@@ -8,18 +8,18 @@
 //! the binary itself.
 
 use crate::engagement::EngagementParams;
-use crate::exact::{self, ActionProbs, Decisions, Dynamics, Exact};
-use crate::fit::{self, FitConfig, Params};
-use crate::logs::{self, Logged, SimulateConfig};
+use crate::learn::exact::{self, ActionProbs, Decisions, Dynamics, Exact};
+use crate::learn::fit::{self, FitConfig, Params};
+use crate::learn::logs::{self, Logged, SimulateConfig};
+use crate::learn::ope::{self, OpeConfig};
+use crate::learn::policy::Policy;
+use crate::learn::qtable::QTable;
+use crate::learn::reward::Reward;
+use crate::learn::sensitivity::{self, Perturb};
+use crate::learn::solve::{self, SolveConfig};
+use crate::learn::train::{self, TrainConfig};
+use crate::learn::usermodel::UserModel;
 use crate::model::{Action, Answer, Engagement, State};
-use crate::ope::{self, OpeConfig};
-use crate::policy::Policy;
-use crate::qtable::QTable;
-use crate::reward::Reward;
-use crate::sensitivity::{self, Perturb};
-use crate::solve::{self, SolveConfig};
-use crate::train::{self, TrainConfig};
-use crate::usermodel::UserModel;
 use std::fmt::Write as _;
 
 /// How much of each figure to compute.
@@ -99,7 +99,7 @@ pub fn shipped_settings(seed: u64) -> TrainConfig {
 pub struct Users {
     pub model: UserModel,
     pub dynamics: Dynamics,
-    pub env: crate::env::Env,
+    pub env: crate::learn::env::Env,
     pub best: solve::Solution,
     pub random: f64,
 }
@@ -107,7 +107,7 @@ pub struct Users {
 impl Users {
     pub fn new(model: UserModel, eng: &EngagementParams, reward: &Reward) -> Self {
         let dynamics = Dynamics::new(&model, eng, reward);
-        let env = crate::env::Env::new(&model, eng, reward);
+        let env = crate::learn::env::Env::new(&model, eng, reward);
         let best = solve::best_table(&dynamics, &SolveConfig::default());
         let random =
             exact::evaluate(&dynamics, &exact::action_probs(&Policy::Random), 8).mean_return;
@@ -329,11 +329,14 @@ pub fn differences(users: &[Users], shipped: &[(String, QTable)]) -> String {
                 let visits: f64 = states.iter().map(|x| e.visits[x.index()]).sum::<f64>() + 0.0; // an empty sum is -0.0
                 let differ: Vec<&State> = states
                     .iter()
-                    .filter(|x| table.greedy(**x) != crate::policy::rule(**x))
+                    .filter(|x| table.greedy(**x) != crate::learn::policy::rule(**x))
                     .collect();
                 let dv: f64 = differ.iter().map(|x| e.visits[x.index()]).sum::<f64>() + 0.0; // an empty sum is -0.0
                 let learned: Vec<Action> = states.iter().map(|x| table.greedy(*x)).collect();
-                let rule: Vec<Action> = states.iter().map(|x| crate::policy::rule(*x)).collect();
+                let rule: Vec<Action> = states
+                    .iter()
+                    .map(|x| crate::learn::policy::rule(*x))
+                    .collect();
                 let best: Vec<Action> = states
                     .iter()
                     .map(|x| Action::ALL[u.best.decisions[x.index()] as usize % 3])
@@ -422,7 +425,7 @@ pub fn recovery(
             },
         );
         let on_truth_solved = exact::expected_return(&u.dynamics, &solved.decisions, 8);
-        let env = crate::env::Env::new(&f.model, eng, reward);
+        let env = crate::learn::env::Env::new(&f.model, eng, reward);
         let c = shipped_settings(1);
         let t = train::to_qtable(&train::train(&env, &c), &c, "fitted");
         let on_truth_learned = exact::evaluate(&u.dynamics, &table_probs(&t), 8).mean_return;
