@@ -10,7 +10,7 @@
 //! `/tmp/sar-adapt-<uid>`; both are created 0700.
 
 use crate::assets::{self, AssetError, Checker, Source};
-use crate::perception::PerceptionConfig;
+use crate::game::perception::PerceptionConfig;
 use serde::Deserialize;
 use std::net::IpAddr;
 use std::path::{Path, PathBuf};
@@ -222,7 +222,7 @@ impl Config {
             );
         }
         let s = &self.session;
-        if crate::personality::Personality::from_label(&s.personality).is_none() {
+        if crate::game::personality::Personality::from_label(&s.personality).is_none() {
             c.fail(
                 "session.personality",
                 format!("`{}`: expected extrovert or introvert", s.personality),
@@ -234,7 +234,7 @@ impl Config {
                 format!("`{}`: expected healthy or mci", s.profile),
             );
         }
-        if crate::recipe::Language::from_code(&s.language).is_none() {
+        if crate::game::recipe::Language::from_code(&s.language).is_none() {
             c.fail(
                 "session.language",
                 format!("`{}`: expected it or en", s.language),

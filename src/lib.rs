@@ -111,9 +111,7 @@
 
 #![forbid(unsafe_code)]
 
-pub mod answer;
 pub mod assets;
-pub mod calibration;
 pub mod cli;
 pub mod config;
 pub mod daemon;
@@ -122,9 +120,6 @@ pub mod fsutil;
 pub mod game;
 pub mod learn;
 pub mod model;
-pub mod perception;
-pub mod personality;
-pub mod recipe;
 pub mod rng;
 pub mod session;
 pub mod sim;

@@ -16,7 +16,7 @@
 //! action was the deterministic greedy choice (probability 1), so older
 //! files read the same.
 
-pub use crate::perception::PerceptionSummary;
+pub use crate::game::perception::PerceptionSummary;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 

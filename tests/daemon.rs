@@ -650,7 +650,7 @@ fn outage_game(spec: &str, seed: u64) -> u64 {
         assert!(seen.insert(key), "{spec}: said twice: {h}");
     }
     let count = |st: &str| heard.iter().filter(|h| h["stage"] == st).count();
-    let recipe = sar_adapt::recipe::Recipe::resolve("pasta-al-pomodoro").unwrap();
+    let recipe = sar_adapt::game::recipe::Recipe::resolve("pasta-al-pomodoro").unwrap();
     assert_eq!(count("greeting"), 1, "{spec}");
     assert_eq!(
         count("instruction"),
@@ -780,8 +780,8 @@ fn a_question_the_robot_cannot_listen_for_is_not_asked_and_not_counted_wrong() {
 
 #[test]
 fn the_calibration_measures_the_simulated_persons_signs_and_its_thresholds_classify_their_gaze() {
-    use sar_adapt::calibration::GazeCalibration;
-    use sar_adapt::perception::{gaze_of_direction, looking_direction, PerceptionConfig};
+    use sar_adapt::game::calibration::GazeCalibration;
+    use sar_adapt::game::perception::{gaze_of_direction, looking_direction, PerceptionConfig};
     // A NAOqi that reports pitch the other way from the default (up positive).
     let signs = [1.0, -1.0, 1.0, -1.0];
     let tmp = Tmp::new("calib");

@@ -10,17 +10,17 @@
 //! `DIR/<target>/`.
 
 use rmpv::Value;
-use sar_adapt::answer;
 use sar_adapt::assets::{self, AssetError, Source};
 use sar_adapt::config::Config;
 use sar_adapt::daemon::word_hypotheses;
 use sar_adapt::engagement::EngagementParams;
+use sar_adapt::game::answer;
+use sar_adapt::game::perception::{Ingest, Perception, PerceptionConfig, PerceptionSummary};
+use sar_adapt::game::personality::PersonalityProfile;
+use sar_adapt::game::recipe::{Language, Recipe};
 use sar_adapt::learn::qtable::{Hyperparameters, Provenance, QTable};
 use sar_adapt::learn::reward::Reward;
 use sar_adapt::learn::usermodel::UserModel;
-use sar_adapt::perception::{Ingest, Perception, PerceptionConfig, PerceptionSummary};
-use sar_adapt::personality::PersonalityProfile;
-use sar_adapt::recipe::{Language, Recipe};
 use sar_adapt::rng::Rng;
 use sar_adapt::wire::{
     self, decode_daemon, decode_shim, encode, AnimationKind, DaemonMessage, DecodeError, Meta,

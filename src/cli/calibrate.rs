@@ -1,14 +1,14 @@
 //! `sar-adapt calibrate`: the once-per-robot gaze calibration (see
-//! [`crate::calibration`]). It takes the daemon's place on its sockets
+//! [`crate::game::calibration`]). It takes the daemon's place on its sockets
 //! (stop the daemon first), has Pepper ask the person in front of it to look
 //! at it, at the tablet, up, left and right, and writes the measured
 //! `[perception]` gaze keys to the calibration file the daemon reads at start.
 
 use super::out::{outln, Out};
 use super::{Failure, Outcome};
-use crate::calibration::{self, Script};
 use crate::config::Config;
-use crate::recipe::Language;
+use crate::game::calibration::{self, Script};
+use crate::game::recipe::Language;
 use std::path::PathBuf;
 
 #[derive(clap::Args, Debug)]

@@ -96,7 +96,8 @@ fn configure(a: &Args) -> Result<Config, Failure> {
     c.check("command line")
         .map_err(|e| Failure::Input(e.to_string()))?;
     // Data the daemon loads at start: a bad file is bad input (exit 2).
-    crate::recipe::Recipe::resolve(&c.session.recipe).map_err(|e| Failure::Input(e.to_string()))?;
+    crate::game::recipe::Recipe::resolve(&c.session.recipe)
+        .map_err(|e| Failure::Input(e.to_string()))?;
     Ok(c)
 }
 

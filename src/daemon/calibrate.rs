@@ -1,14 +1,14 @@
 //! `sar-adapt calibrate` on the daemon's sockets: the same endpoints, gate
-//! and protocol as `sar-adapt run`, driving [`crate::calibration::Calibrator`]
+//! and protocol as `sar-adapt run`, driving [`crate::game::calibration::Calibrator`]
 //! instead of the game. The shim connects to it exactly as to the daemon, so
 //! the daemon must be stopped while it runs (it takes the daemon's lock on
 //! the runtime directory, so it refuses while a daemon holds it).
 
 use super::link::Link;
-use crate::calibration::{Calibrator, Outcome, Script};
 use crate::config::{self, Config};
-use crate::perception::{Ingest, Perception};
-use crate::recipe::Language;
+use crate::game::calibration::{Calibrator, Outcome, Script};
+use crate::game::perception::{Ingest, Perception};
+use crate::game::recipe::Language;
 use crate::wire::{DaemonMessage, ReplyCode, ShimMessage, PROTOCOL_VERSION};
 use log::{info, warn};
 use std::time::{Duration, Instant};

@@ -39,10 +39,10 @@ pub mod stats;
 
 use crate::config::{self, Config, Endpoint};
 use crate::engagement::EngagementParams;
+use crate::game::perception::{Ingest, Perception};
+use crate::game::personality::{Personality, PersonalityProfile};
+use crate::game::recipe::{Language, Recipe};
 use crate::game::{BargeIn, Ctx, Effect, Game, Profile, Setup, Timing};
-use crate::perception::{Ingest, Perception};
-use crate::personality::{Personality, PersonalityProfile};
-use crate::recipe::{Language, Recipe};
 use crate::session::Record;
 use crate::wire::{self, DaemonMessage, ReplyCode, ShimMessage, PROTOCOL_VERSION};
 use link::{Link, LinkCounters};
@@ -436,7 +436,7 @@ async fn main_loop(mut cfg: Config, opts: RunOptions) -> Result<RunSummary, RunE
     claim::check_endpoints(&[&ev, &cmd]).map_err(RunError::Refused)?;
     // The gaze calibration (`sar-adapt calibrate`) overrides the gaze keys;
     // a bad file is bad input (exit 2).
-    match crate::calibration::apply_configured(&mut cfg)
+    match crate::game::calibration::apply_configured(&mut cfg)
         .map_err(|e| RunError::Refused(e.to_string()))?
     {
         Some(p) => info!(
@@ -445,7 +445,7 @@ async fn main_loop(mut cfg: Config, opts: RunOptions) -> Result<RunSummary, RunE
         ),
         None => info!(
             "no gaze calibration at {}: the config's [perception] gaze keys are used (run `sar-adapt calibrate` once per robot)",
-            crate::calibration::configured_path(&cfg).display()
+            crate::game::calibration::configured_path(&cfg).display()
         ),
     }
     let assets = load_assets(&cfg)?;

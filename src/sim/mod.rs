@@ -90,10 +90,10 @@ pub mod shell;
 
 pub use shell::{run, SimOptions, SimSummary};
 
-use crate::answer;
+use crate::game::answer;
+use crate::game::recipe::{Language, Recipe};
 use crate::learn::usermodel::{CompiledUser, UserModel};
 use crate::model::{Action, Answer, Engagement, Gaze, Observation, Smile};
-use crate::recipe::{Language, Recipe};
 use crate::rng::Rng;
 use crate::wire::{DaemonMessage, Meta, ShimMessage, PROTOCOL_VERSION};
 use log::{info, warn};
@@ -1915,8 +1915,9 @@ mod tests {
     #[test]
     fn perception_shows_the_drawn_classes() {
         let mut s = SimUser::new(&talkative(), 11, 1.0, 1.7e9);
-        let mut perception =
-            crate::perception::Perception::new(crate::perception::PerceptionConfig::default());
+        let mut perception = crate::game::perception::Perception::new(
+            crate::game::perception::PerceptionConfig::default(),
+        );
         let mut t = ms_(0);
         let (mut matched_gaze, mut matched_smile, mut estimator_gaze, mut estimator_smile) =
             (0, 0, 0, 0);

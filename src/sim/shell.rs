@@ -18,8 +18,8 @@
 //! Malformed messages are counted and logged (rate-limited), never fatal.
 
 use super::{Faults, GazeSigns, SimCounters, SimUser, Truth, Utterance};
+use crate::game::recipe::Recipe;
 use crate::learn::usermodel::UserModel;
-use crate::recipe::Recipe;
 use crate::wire::{self, ShimMessage};
 use log::{info, warn};
 use std::io::Write as _;

@@ -12,8 +12,8 @@ use libfuzzer_sys::fuzz_target;
 
 use sar_adapt::assets::Source;
 use sar_adapt::engagement::EngagementParams;
-use sar_adapt::personality::PersonalityProfile;
-use sar_adapt::recipe::Recipe;
+use sar_adapt::game::personality::PersonalityProfile;
+use sar_adapt::game::recipe::Recipe;
 use sar_adapt::learn::reward::Reward;
 use sar_adapt::learn::usermodel::UserModel;
 use std::path::PathBuf;

@@ -166,7 +166,7 @@ pub struct PerceptionConfig {
     pub absent_gaze: Gaze,
     /// The gaze calibration file (`sar-adapt calibrate`); empty:
     /// `<state_dir>/calibration.toml` when it exists. Read by the daemon at
-    /// start (see [`crate::calibration`]).
+    /// start (see [`crate::game::calibration`]).
     pub calibration: String,
     /// People tracked at once.
     pub max_people: usize,

@@ -29,7 +29,7 @@
 //! recipe's vocabulary uses it) and read by [`parse_number`], so the two
 //! cannot drift apart; a test checks every number round-trips.
 
-use crate::recipe::{Language, Question, QuestionKind};
+use crate::game::recipe::{Language, Question, QuestionKind};
 
 /// Longest phrase looked at (characters); the rest is ignored.
 pub const MAX_PHRASE_CHARS: usize = 400;
@@ -897,7 +897,7 @@ pub fn yes_no_vocabulary(lang: Language) -> Vec<String> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::recipe::Recipe;
+    use crate::game::recipe::Recipe;
 
     fn recipes() -> Vec<Recipe> {
         Recipe::builtin_ids()

@@ -80,13 +80,18 @@
 //! it is back it says so and repeats the interrupted step; after
 //! `pause_timeout` it ends the session cleanly.
 
-use crate::answer;
+pub mod answer;
+pub mod calibration;
+pub mod perception;
+pub mod personality;
+pub mod recipe;
+
 use crate::engagement::EngagementParams;
+use crate::game::perception::Perception;
+use crate::game::personality::{Personality, PersonalityProfile, PhrasePicker, Rendered, Stage};
+use crate::game::recipe::{Language, Recipe};
 use crate::learn::qtable::QTable;
 use crate::model::{Action, Answer, Engagement, State};
-use crate::perception::{self, Perception};
-use crate::personality::{Personality, PersonalityProfile, PhrasePicker, Rendered, Stage};
-use crate::recipe::{Language, Recipe};
 use crate::rng::Rng;
 use crate::session::{AnswerRecord, Record, StateRecord};
 use crate::wire::{AnimationKind, DaemonMessage, Meta, ReplyCode};
@@ -1229,7 +1234,7 @@ impl Game {
                             format!(
                                 "{}: {}",
                                 i.name(lang),
-                                crate::recipe::grams_text(lang, i.grams)
+                                crate::game::recipe::grams_text(lang, i.grams)
                             )
                         })
                         .collect();

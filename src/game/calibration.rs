@@ -18,9 +18,9 @@
 
 use crate::assets::{self, AssetError};
 use crate::config::Config;
+use crate::game::perception::{self, GazeSource, Perception, PerceptionConfig};
+use crate::game::recipe::Language;
 use crate::model::Gaze;
-use crate::perception::{self, GazeSource, Perception, PerceptionConfig};
-use crate::recipe::Language;
 use crate::wire::{DaemonMessage, Meta, ReplyCode};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};

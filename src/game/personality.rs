@@ -24,9 +24,9 @@
 //! the next even if the daemon crashes between them.
 
 use crate::assets::{self, AssetError, Checker, Source};
+use crate::game::recipe::{Language, PerLang};
 use crate::learn::usermodel::PerAction;
 use crate::model::Action;
-use crate::recipe::{Language, PerLang};
 use crate::rng::splitmix64;
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, BTreeSet};
@@ -918,7 +918,7 @@ mod tests {
             // Every path is in Pepper's animation library as public dumps of
             // ALBehaviorManager.getInstalledBehaviors list it (the fake
             // Pepper's installed behaviours come from the same list).
-            let public: BTreeSet<&str> = include_str!("../tests/python/pepper_behaviors.txt")
+            let public: BTreeSet<&str> = include_str!("../../tests/python/pepper_behaviors.txt")
                 .lines()
                 .map(str::trim)
                 .filter(|l| !l.is_empty() && !l.starts_with('#'))
