@@ -14,7 +14,7 @@
 //! question of a session uses `initial_level` as its previous level.
 
 use crate::assets::{self, AssetError, Checker, Source};
-use crate::model::{Answer, Engagement, Gaze, Observation, Smile, State};
+use crate::model::{Answer, Engagement, Gaze, Observation, PerLevel, Smile, State};
 use serde::Deserialize;
 
 /// Weights per gaze class.
@@ -43,25 +43,6 @@ pub struct SmileWeights {
 pub struct AnswerWeights {
     pub right: f64,
     pub wrong: f64,
-}
-
-/// A value per engagement level.
-#[derive(Debug, Clone, Copy, Deserialize, PartialEq)]
-#[serde(deny_unknown_fields)]
-pub struct PerLevel<T> {
-    pub low: T,
-    pub medium: T,
-    pub high: T,
-}
-
-impl<T: Copy> PerLevel<T> {
-    pub fn get(&self, e: Engagement) -> T {
-        match e {
-            Engagement::Low => self.low,
-            Engagement::Medium => self.medium,
-            Engagement::High => self.high,
-        }
-    }
 }
 
 /// Cut points on the score.

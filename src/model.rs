@@ -276,6 +276,57 @@ impl Schema {
     }
 }
 
+// ---- containers keyed by the state space ----------------------------------
+
+/// A value per engagement level.
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct PerLevel<T> {
+    pub low: T,
+    pub medium: T,
+    pub high: T,
+}
+
+impl<T: Copy> PerLevel<T> {
+    pub fn get(&self, e: Engagement) -> T {
+        match e {
+            Engagement::Low => self.low,
+            Engagement::Medium => self.medium,
+            Engagement::High => self.high,
+        }
+    }
+}
+
+impl<T: Clone> PerLevel<T> {
+    /// Borrowing access for non-`Copy` values.
+    pub fn at(&self, e: Engagement) -> &T {
+        match e {
+            Engagement::Low => &self.low,
+            Engagement::Medium => &self.medium,
+            Engagement::High => &self.high,
+        }
+    }
+}
+
+/// A value per robot action.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct PerAction<T> {
+    pub enthusiastic: T,
+    pub neutral: T,
+    pub stimulating: T,
+}
+
+impl<T> PerAction<T> {
+    pub fn get(&self, a: Action) -> &T {
+        match a {
+            Action::Enthusiastic => &self.enthusiastic,
+            Action::Neutral => &self.neutral,
+            Action::Stimulating => &self.stimulating,
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -25,8 +25,8 @@
 
 use crate::assets::{self, AssetError, Checker, Source};
 use crate::game::recipe::{Language, PerLang};
-use crate::learn::usermodel::PerAction;
 use crate::model::Action;
+use crate::model::PerAction;
 use crate::rng::splitmix64;
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, BTreeSet};

@@ -41,12 +41,13 @@
 //! restarts, and the expected number of observed transitions per (level,
 //! action), which shows what the data could and could not say.
 
-use crate::engagement::{EngagementParams, PerLevel};
+use crate::engagement::EngagementParams;
 use crate::learn::logs::Logged;
 use crate::learn::usermodel::{
-    FitProvenance, GazeDist, LevelBehaviour, LevelDist, PerAction, Response, SmileDist, UserModel,
+    FitProvenance, GazeDist, LevelBehaviour, LevelDist, Response, SmileDist, UserModel,
 };
 use crate::model::{Action, Answer, Engagement, Gaze, Observation, Smile};
+use crate::model::{PerAction, PerLevel};
 use crate::rng::Rng;
 use std::fmt::Write as _;
 

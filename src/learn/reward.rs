@@ -10,7 +10,7 @@
 //! session is rewarded by the engagement terms only.
 
 use crate::assets::{self, AssetError, Checker, Source};
-use crate::engagement::PerLevel;
+use crate::model::PerLevel;
 use crate::model::{Answer, Engagement};
 use serde::Deserialize;
 

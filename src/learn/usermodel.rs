@@ -7,8 +7,8 @@
 //! transition with one random number and no allocation.
 
 use crate::assets::{self, AssetError, Checker, Source};
-use crate::engagement::PerLevel;
 use crate::model::{Action, Answer, Engagement, Gaze, Observation, Smile};
+use crate::model::{PerAction, PerLevel};
 use crate::rng::{Alias, Rng};
 use serde::Deserialize;
 
@@ -66,25 +66,6 @@ pub struct LevelBehaviour {
     pub smile: SmileDist,
 }
 
-/// A value per robot action.
-#[derive(Debug, Clone, Deserialize, PartialEq)]
-#[serde(deny_unknown_fields)]
-pub struct PerAction<T> {
-    pub enthusiastic: T,
-    pub neutral: T,
-    pub stimulating: T,
-}
-
-impl<T> PerAction<T> {
-    pub fn get(&self, a: Action) -> &T {
-        match a {
-            Action::Enthusiastic => &self.enthusiastic,
-            Action::Neutral => &self.neutral,
-            Action::Stimulating => &self.stimulating,
-        }
-    }
-}
-
 /// How the simulated Pepper voices the user (not used in training).
 #[derive(Debug, Clone, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
@@ -136,17 +117,6 @@ pub struct UserModel {
     /// Present in a fitted model.
     #[serde(default)]
     pub provenance: Option<FitProvenance>,
-}
-
-impl<T: Clone> PerLevel<T> {
-    /// Borrowing access for non-`Copy` values.
-    pub fn at(&self, e: Engagement) -> &T {
-        match e {
-            Engagement::Low => &self.low,
-            Engagement::Medium => &self.medium,
-            Engagement::High => &self.high,
-        }
-    }
 }
 
 fn level_entries(d: &LevelDist) -> [(&'static str, f64); 3] {

@@ -1619,7 +1619,7 @@ impl SimUser {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::engagement::PerLevel;
+    use crate::model::PerLevel;
     use crate::wire::AnimationKind;
 
     const RECIPE: &str = "pasta-al-pomodoro";
