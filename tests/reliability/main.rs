@@ -23,6 +23,7 @@
 //! The read-only and full state directory use tmpfs mounts (root); without
 //! them only the read-only case runs, with permissions (chmod 0500).
 
+#[path = "../common/mod.rs"]
 mod common;
 
 use common::*;
