@@ -234,7 +234,7 @@ impl Config {
                 format!("`{}`: expected healthy or mci", s.profile),
             );
         }
-        if crate::game::recipe::Language::from_code(&s.language).is_none() {
+        if crate::game::language::Language::from_code(&s.language).is_none() {
             c.fail(
                 "session.language",
                 format!("`{}`: expected it or en", s.language),

@@ -3,9 +3,10 @@
 //! fail, or lose NAOqi) and a scripted user.
 
 use sar_adapt::engagement::EngagementParams;
+use sar_adapt::game::language::Language;
 use sar_adapt::game::perception::{Perception, PerceptionConfig};
 use sar_adapt::game::personality::{Personality, PersonalityProfile};
-use sar_adapt::game::recipe::{Language, Recipe};
+use sar_adapt::game::recipe::Recipe;
 use sar_adapt::game::{BargeIn, Ctx, Effect, Game, Profile, Setup, Timing};
 use sar_adapt::learn::qtable::QTable;
 use sar_adapt::session::Record;

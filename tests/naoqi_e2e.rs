@@ -1329,7 +1329,7 @@ fn fills(template: &str, text: &str) -> bool {
 /// daemon's default language): `greeting`, `ready`, `intro`,
 /// `ingredient N`, `question N`, `feedback`, `ending`, `goodbye`, `resumed`.
 fn label(p: &Personality, recipe: &sar_adapt::game::recipe::Recipe, text: &str) -> String {
-    use sar_adapt::game::recipe::Language;
+    use sar_adapt::game::language::Language;
     let text = text.trim();
     let stage = |name: &str| strings(&p.toml["stages"][name]["it"]);
     for (name, l) in [
@@ -1407,7 +1407,8 @@ fn seed_from_env_or_clock() -> u64 {
 /// A whole game with NAOqi killed (SIGKILL) a random share into the
 /// utterance `at` picks; returns the labels of what the person heard.
 fn game_with_naoqi_killed(personality: &str, seed: u64, at: KillAt, share: f64) {
-    use sar_adapt::game::recipe::{Language, Recipe};
+    use sar_adapt::game::language::Language;
+    use sar_adapt::game::recipe::Recipe;
     let recipe = Recipe::resolve("pasta-al-pomodoro").unwrap();
     let p = Personality::load(personality);
     let mut r = Robot::start_with(

@@ -10,7 +10,8 @@
 //! plays the shim over ZeroMQ: it finishes every command at once and
 //! answers every question right the moment the robot stops asking.
 
-use crate::game::recipe::{Language, Recipe};
+use crate::game::language::Language;
+use crate::game::recipe::Recipe;
 use crate::wire::{self, DaemonMessage, ShimMessage, PROTOCOL_VERSION};
 use serde::Serialize;
 use std::path::{Path, PathBuf};

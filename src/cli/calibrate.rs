@@ -8,7 +8,7 @@ use super::out::{outln, Out};
 use super::{Failure, Outcome};
 use crate::config::Config;
 use crate::game::calibration::{self, Script};
-use crate::game::recipe::Language;
+use crate::game::language::Language;
 use std::path::PathBuf;
 
 #[derive(clap::Args, Debug)]

@@ -9,7 +9,7 @@
 
 use super::{Failure, Outcome};
 use crate::config::{Config, Endpoint};
-use crate::game::recipe::Language;
+use crate::game::language::Language;
 use crate::wire::{self, DaemonMessage};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};

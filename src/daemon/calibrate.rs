@@ -7,8 +7,8 @@
 use super::link::Link;
 use crate::config::{self, Config};
 use crate::game::calibration::{Calibrator, Outcome, Script};
+use crate::game::language::Language;
 use crate::game::perception::{Ingest, Perception};
-use crate::game::recipe::Language;
 use crate::wire::{DaemonMessage, ReplyCode, ShimMessage, PROTOCOL_VERSION};
 use log::{info, warn};
 use std::time::{Duration, Instant};

@@ -39,9 +39,10 @@ pub mod stats;
 
 use crate::config::{self, Config, Endpoint};
 use crate::engagement::EngagementParams;
+use crate::game::language::Language;
 use crate::game::perception::{Ingest, Perception};
 use crate::game::personality::{Personality, PersonalityProfile};
-use crate::game::recipe::{Language, Recipe};
+use crate::game::recipe::Recipe;
 use crate::game::{BargeIn, Ctx, Effect, Game, Profile, Setup, Timing};
 use crate::session::Record;
 use crate::wire::{self, DaemonMessage, ReplyCode, ShimMessage, PROTOCOL_VERSION};

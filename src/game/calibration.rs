@@ -18,8 +18,8 @@
 
 use crate::assets::{self, AssetError};
 use crate::config::Config;
+use crate::game::language::Language;
 use crate::game::perception::{self, GazeSource, Perception, PerceptionConfig};
-use crate::game::recipe::Language;
 use crate::model::Gaze;
 use crate::wire::{DaemonMessage, Meta, ReplyCode};
 use serde::{Deserialize, Serialize};

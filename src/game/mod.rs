@@ -82,14 +82,17 @@
 
 pub mod answer;
 pub mod calibration;
+pub mod language;
 pub mod perception;
 pub mod personality;
 pub mod recipe;
+pub mod words;
 
 use crate::engagement::EngagementParams;
+use crate::game::language::Language;
 use crate::game::perception::Perception;
 use crate::game::personality::{Personality, PersonalityProfile, PhrasePicker, Rendered, Stage};
-use crate::game::recipe::{Language, Recipe};
+use crate::game::recipe::Recipe;
 use crate::learn::qtable::QTable;
 use crate::model::{Action, Answer, Engagement, State};
 use crate::rng::Rng;

@@ -24,7 +24,7 @@
 //! the next even if the daemon crashes between them.
 
 use crate::assets::{self, AssetError, Checker, Source};
-use crate::game::recipe::{Language, PerLang};
+use crate::game::language::{Language, PerLang};
 use crate::model::Action;
 use crate::model::PerAction;
 use crate::rng::splitmix64;

@@ -90,8 +90,9 @@ pub mod shell;
 
 pub use shell::{run, SimOptions, SimSummary};
 
-use crate::game::answer;
-use crate::game::recipe::{Language, Recipe};
+use crate::game::language::Language;
+use crate::game::recipe::Recipe;
+use crate::game::words;
 use crate::learn::usermodel::{CompiledUser, UserModel};
 use crate::model::{Action, Answer, Engagement, Gaze, Observation, Smile};
 use crate::rng::Rng;
@@ -1353,7 +1354,7 @@ impl SimUser {
         let vocab: BTreeSet<String> = self
             .vocabulary
             .iter()
-            .map(|w| answer::normalize(w))
+            .map(|w| words::normalize(w))
             .collect();
         let question = recipe
             .and_then(|id| self.recipe(id))
@@ -1375,7 +1376,7 @@ impl SimUser {
                 let phrases = question.option_phrases(option, lang);
                 let heard: Vec<String> = phrases
                     .iter()
-                    .filter(|p| vocab.contains(&answer::normalize(p)))
+                    .filter(|p| vocab.contains(&words::normalize(p)))
                     .cloned()
                     .collect();
                 let pool = if heard.is_empty() { phrases } else { heard };
@@ -1619,6 +1620,7 @@ impl SimUser {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::game::answer;
     use crate::model::PerLevel;
     use crate::wire::AnimationKind;
 

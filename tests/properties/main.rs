@@ -15,9 +15,11 @@ use sar_adapt::config::Config;
 use sar_adapt::daemon::word_hypotheses;
 use sar_adapt::engagement::EngagementParams;
 use sar_adapt::game::answer;
+use sar_adapt::game::language::Language;
 use sar_adapt::game::perception::{Ingest, Perception, PerceptionConfig, PerceptionSummary};
 use sar_adapt::game::personality::PersonalityProfile;
-use sar_adapt::game::recipe::{Language, Recipe};
+use sar_adapt::game::recipe::Recipe;
+use sar_adapt::game::words;
 use sar_adapt::learn::qtable::{Hyperparameters, Provenance, QTable};
 use sar_adapt::learn::reward::Reward;
 use sar_adapt::learn::usermodel::UserModel;
@@ -1516,11 +1518,11 @@ fn answers_from_random_phrases_are_options_or_none() {
             .collect();
         let lang = pick(&mut rng, Language::ALL);
         for (p, _) in &phrases {
-            if let Some(x) = answer::parse_number(lang, p) {
-                assert!(x <= answer::MAX_NUMBER, "{p:?} -> {x}");
+            if let Some(x) = words::parse_number(lang, p) {
+                assert!(x <= words::MAX_NUMBER, "{p:?} -> {x}");
             }
-            if let Some(g) = answer::parse_grams(lang, p) {
-                assert!(g <= answer::MAX_NUMBER, "{p:?} -> {g}");
+            if let Some(g) = words::parse_grams(lang, p) {
+                assert!(g <= words::MAX_NUMBER, "{p:?} -> {g}");
             }
         }
         let _ = answer::yes_no(lang, &phrases, 0.3);
@@ -1537,7 +1539,7 @@ fn answers_from_random_phrases_are_options_or_none() {
     let long = "duecento ".repeat(100_000);
     let q = &recipes[0].questions[0];
     let _ = answer::match_answer(q, Language::It, &[(long.clone(), 1.0)], 0.3);
-    let _ = answer::parse_number(Language::It, &long);
+    let _ = words::parse_number(Language::It, &long);
     assert!(understood > 500, "only {understood} phrases understood");
 }
 

@@ -12,10 +12,10 @@
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use sar_adapt::game::answer::{
-    match_answer, parse_grams, parse_number, yes_no, MAX_HYPOTHESES, MAX_NUMBER,
-};
-use sar_adapt::game::recipe::{Language, Recipe};
+use sar_adapt::game::answer::{match_answer, yes_no, MAX_HYPOTHESES};
+use sar_adapt::game::language::Language;
+use sar_adapt::game::recipe::Recipe;
+use sar_adapt::game::words::{parse_grams, parse_number, MAX_NUMBER};
 use std::sync::OnceLock;
 
 const CONFIDENCES: [f32; 6] = [0.9, 0.5, 0.2, f32::NAN, 1.5, -1.0];
