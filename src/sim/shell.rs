@@ -1,4 +1,4 @@
-//! The simulated Pepper on the wire: [`super::SimUser`] behind the two
+//! The simulated Pepper on the wire: [`super::SimulatedPepper`] behind the two
 //! ZeroMQ pipes of [`crate::wire`], exactly where the Python shim sits.
 //!
 //! The daemon binds both endpoints; the sim connects a PUSH socket to
@@ -17,7 +17,7 @@
 //! of real time (never scaled) and sleeps until the next due item.
 //! Malformed messages are counted and logged (rate-limited), never fatal.
 
-use super::{Faults, GazeSigns, SimCounters, SimUser, Truth, Utterance};
+use super::{Faults, GazeSigns, SimCounters, SimulatedPepper, Truth, Utterance};
 use crate::game::recipe::Recipe;
 use crate::learn::usermodel::UserModel;
 use crate::wire::{self, ShimMessage};
@@ -413,7 +413,7 @@ enum Next {
 
 async fn main_loop(opts: &SimOptions, p: Prepared) -> Result<SimSummary, String> {
     let t0 = Instant::now();
-    let mut core = SimUser::new(&p.model, opts.seed, opts.speed, wall_now())
+    let mut core = SimulatedPepper::new(&p.model, opts.seed, opts.speed, wall_now())
         .with_gaze_signs(opts.gaze_signs)
         .with_faults(opts.faults.clone());
     for r in &p.recipes {
@@ -457,7 +457,7 @@ async fn main_loop(opts: &SimOptions, p: Prepared) -> Result<SimSummary, String>
             Err(r) => break 'connect r,
         };
         info!("connected to the daemon");
-        link.send(&SimUser::hello());
+        link.send(&SimulatedPepper::hello());
         let mut last_heard = Instant::now();
         let mut next_hb = Instant::now();
         let next = loop {
