@@ -16,12 +16,33 @@
 //! action was the deterministic greedy choice (probability 1), so older
 //! files read the same.
 
-pub use crate::game::perception::PerceptionSummary;
+use crate::model::{Gaze, Smile};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 /// Largest session file `read` accepts.
 pub const MAX_SESSION_BYTES: u64 = 4 * 1024 * 1024;
+
+/// One question's perception, as recorded in the session file (made by
+/// [`crate::game::perception`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PerceptionSummary {
+    pub gaze: Gaze,
+    pub smile: Smile,
+    /// Samples taken in the window (absent and unknown included).
+    pub samples: u32,
+    /// Absent samples / samples (1 with no samples).
+    pub absent_fraction: f64,
+    /// Samples per gaze class in [`Gaze`] order (robot, tablet, up, left,
+    /// right); absent samples are counted under `absent_gaze`.
+    pub gaze_counts: [u32; 5],
+    /// Counted smile samples in [`Smile`] order (none, smiling, broad).
+    pub smile_counts: [u32; 3],
+    /// Any face or person seen during the window.
+    pub presence: bool,
+    pub duration_s: f64,
+}
 
 /// The state that went to the Q-table.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -92,6 +92,7 @@
 //!   begun twice: the second restarts it) has no samples.
 
 use crate::model::{Answer, Gaze, Observation, Smile};
+use crate::session::PerceptionSummary;
 use rmpv::Value;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
@@ -339,26 +340,6 @@ pub enum Ingest {
     Ignored,
     /// A used key with a malformed value; nothing changed.
     Dropped(DropReason),
-}
-
-/// One question's perception, as recorded in the session file.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct PerceptionSummary {
-    pub gaze: Gaze,
-    pub smile: Smile,
-    /// Samples taken in the window (absent and unknown included).
-    pub samples: u32,
-    /// Absent samples / samples (1 with no samples).
-    pub absent_fraction: f64,
-    /// Samples per gaze class in [`Gaze`] order (robot, tablet, up, left,
-    /// right); absent samples are counted under `absent_gaze`.
-    pub gaze_counts: [u32; 5],
-    /// Counted smile samples in [`Smile`] order (none, smiling, broad).
-    pub smile_counts: [u32; 3],
-    /// Any face or person seen during the window.
-    pub presence: bool,
-    pub duration_s: f64,
 }
 
 /// The observation for the state: the summary's gaze and smile, and the answer.

@@ -33,3 +33,61 @@ pub mod sensitivity;
 pub mod solve;
 pub mod train;
 pub mod usermodel;
+
+#[cfg(test)]
+mod tests {
+    use std::path::Path;
+
+    /// The `crate::` paths named in the code (not the docs) of the `.rs`
+    /// files under `src/<dir>`.
+    fn paths_used(dir: &str) -> Vec<(String, String)> {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("src").join(dir);
+        let mut out = Vec::new();
+        let mut stack = vec![root];
+        while let Some(d) = stack.pop() {
+            for e in std::fs::read_dir(&d).expect("source folder") {
+                let p = e.expect("entry").path();
+                if p.is_dir() {
+                    stack.push(p);
+                } else if p.extension().is_some_and(|x| x == "rs") {
+                    let text = std::fs::read_to_string(&p).expect("source file");
+                    for line in text.lines() {
+                        let code = line.split("//").next().unwrap_or("");
+                        for (i, _) in code.match_indices("crate::") {
+                            let rest = &code[i + "crate::".len()..];
+                            let end = rest
+                                .find(|c: char| !(c.is_alphanumeric() || c == '_' || c == ':'))
+                                .unwrap_or(rest.len());
+                            out.push((p.display().to_string(), rest[..end].to_string()));
+                        }
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn the_learner_imports_nothing_from_the_quiz_the_shell_or_the_cli() {
+        for (file, path) in paths_used("learn") {
+            for banned in ["game", "daemon", "sim", "cli"] {
+                assert!(
+                    path != banned && !path.starts_with(&format!("{banned}::")),
+                    "{file} uses crate::{path}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn the_game_uses_the_learner_only_for_the_q_table() {
+        for (file, path) in paths_used("game") {
+            if path.starts_with("learn") {
+                assert!(
+                    path.starts_with("learn::qtable"),
+                    "{file} uses crate::{path}"
+                );
+            }
+        }
+    }
+}

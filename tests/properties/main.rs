@@ -16,7 +16,7 @@ use sar_adapt::daemon::word_hypotheses;
 use sar_adapt::engagement::EngagementParams;
 use sar_adapt::game::answer;
 use sar_adapt::game::language::Language;
-use sar_adapt::game::perception::{Ingest, Perception, PerceptionConfig, PerceptionSummary};
+use sar_adapt::game::perception::{Ingest, Perception, PerceptionConfig};
 use sar_adapt::game::personality::PersonalityProfile;
 use sar_adapt::game::recipe::Recipe;
 use sar_adapt::game::words;
@@ -24,6 +24,7 @@ use sar_adapt::learn::qtable::{Hyperparameters, Provenance, QTable};
 use sar_adapt::learn::reward::Reward;
 use sar_adapt::learn::usermodel::UserModel;
 use sar_adapt::rng::Rng;
+use sar_adapt::session::PerceptionSummary;
 use sar_adapt::wire::{
     self, decode_daemon, decode_shim, encode, AnimationKind, DaemonMessage, DecodeError, Meta,
     ShimMessage, MAX_DEPTH, MAX_MESSAGE_BYTES, MAX_TEXT_BYTES, MAX_WORDS,

@@ -15,7 +15,8 @@
 
 use libfuzzer_sys::fuzz_target;
 use sar_adapt::daemon::word_hypotheses;
-use sar_adapt::game::perception::{Ingest, Perception, PerceptionConfig, PerceptionSummary};
+use sar_adapt::game::perception::{Ingest, Perception, PerceptionConfig};
+use sar_adapt::session::PerceptionSummary;
 use sar_adapt::wire::MAX_DEPTH;
 use std::time::Duration;
 
