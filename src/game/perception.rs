@@ -453,7 +453,32 @@ pub struct Perception {
     window: Window,
 }
 
-const PERSON_PREFIX: &str = "PeoplePerception/Person/";
+/// The ALMemory keys the estimator reads whole (the shim forwards them,
+/// `assets/shim/sar_shim.py`); tests and fuzzing draw from this list and
+/// [`PERSON_FIELDS`], so none can miss a key the estimator reads.
+pub const KEYS: &[&str] = &[
+    "FaceDetected",
+    "PeoplePerception/PeopleList",
+    "PeoplePerception/JustArrived",
+    "PeoplePerception/JustLeft",
+    "GazeAnalysis/PersonStartsLookingAtRobot",
+    "GazeAnalysis/PersonStopsLookingAtRobot",
+    "FaceCharacteristics/PersonSmiling",
+];
+
+/// The start of a person's keys: `PeoplePerception/Person/<id>/<field>`.
+pub const PERSON_PREFIX: &str = "PeoplePerception/Person/";
+
+/// The fields read per person, after [`PERSON_PREFIX`] and the id.
+pub const PERSON_FIELDS: &[&str] = &[
+    "GazeDirection",
+    "HeadAngles",
+    "IsLookingAtRobot",
+    "LookingAtRobotScore",
+    "SmileProperties",
+    "IsFaceDetected",
+    "IsVisible",
+];
 
 impl Perception {
     /// An estimator with no readings. The config should have passed
@@ -960,6 +985,28 @@ mod tests {
 
     fn pair(a: f64, b: f64) -> Value {
         Value::Array(vec![f(a), f(b)])
+    }
+
+    #[test]
+    fn every_listed_key_is_read_and_others_are_not() {
+        let mut p = est();
+        let mut keys: Vec<String> = KEYS.iter().map(|k| k.to_string()).collect();
+        keys.extend(PERSON_FIELDS.iter().map(|f| key("1", f)));
+        for k in &keys {
+            let got = p.ingest(k, &Value::from("not a reading"), t(0.0));
+            assert!(matches!(got, Ingest::Dropped(_)), "{k}: {got:?}");
+        }
+        for k in [
+            "WordRecognized",
+            "FaceCharacteristics/Other",
+            &key("1", "Distance"),
+        ] {
+            assert_eq!(
+                p.ingest(k, &Value::from("x"), t(0.0)),
+                Ingest::Ignored,
+                "{k}"
+            );
+        }
     }
 
     fn key(id: &str, field: &str) -> String {
@@ -1661,28 +1708,14 @@ mod tests {
         }
 
         fn key(&mut self) -> String {
-            const FIXED: &[&str] = &[
-                "FaceDetected",
-                "PeoplePerception/PeopleList",
-                "PeoplePerception/JustArrived",
-                "PeoplePerception/JustLeft",
-                "GazeAnalysis/PersonStartsLookingAtRobot",
-                "GazeAnalysis/PersonStopsLookingAtRobot",
-                "FaceCharacteristics/PersonSmiling",
-                "WordRecognized",
-            ];
-            const FIELDS: &[&str] = &[
-                "GazeDirection",
-                "HeadAngles",
-                "IsLookingAtRobot",
-                "LookingAtRobotScore",
-                "SmileProperties",
-                "IsFaceDetected",
-                "Distance",
-                "GazeDirection/x",
-            ];
+            let fixed: Vec<&str> = KEYS.iter().copied().chain(["WordRecognized"]).collect();
+            let fields: Vec<&str> = PERSON_FIELDS
+                .iter()
+                .copied()
+                .chain(["Distance", "GazeDirection/x"])
+                .collect();
             if self.below(3) == 0 {
-                return FIXED[self.below(FIXED.len() as u64) as usize].to_string();
+                return fixed[self.below(fixed.len() as u64) as usize].to_string();
             }
             let id = match self.below(10) {
                 0 => "-1".to_string(),
@@ -1691,7 +1724,7 @@ mod tests {
                 3 => String::new(),
                 _ => self.below(12).to_string(),
             };
-            key(&id, FIELDS[self.below(FIELDS.len() as u64) as usize])
+            key(&id, fields[self.below(fields.len() as u64) as usize])
         }
     }
 

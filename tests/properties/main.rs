@@ -16,7 +16,7 @@ use sar_adapt::daemon::word_hypotheses;
 use sar_adapt::engagement::EngagementParams;
 use sar_adapt::game::answer;
 use sar_adapt::game::language::Language;
-use sar_adapt::game::perception::{Ingest, Perception, PerceptionConfig};
+use sar_adapt::game::perception::{self, Ingest, Perception, PerceptionConfig};
 use sar_adapt::game::personality::PersonalityProfile;
 use sar_adapt::game::recipe::Recipe;
 use sar_adapt::game::words;
@@ -972,26 +972,6 @@ fn deep_wide_and_huge_inputs_are_refused_cheaply() {
 
 // ---- perception ----------------------------------------------------------------
 
-const PERCEPTION_KEYS: &[&str] = &[
-    "FaceDetected",
-    "PeoplePerception/PeopleList",
-    "PeoplePerception/JustArrived",
-    "PeoplePerception/JustLeft",
-    "GazeAnalysis/PersonStartsLookingAtRobot",
-    "GazeAnalysis/PersonStopsLookingAtRobot",
-    "FaceCharacteristics/PersonSmiling",
-    "WordRecognized",
-    "PeoplePerception/Person/",
-];
-const PERSON_FIELDS: &[&str] = &[
-    "GazeDirection",
-    "HeadAngles",
-    "IsLookingAtRobot",
-    "LookingAtRobotScore",
-    "SmileProperties",
-    "IsFaceDetected",
-    "Unknown",
-];
 const PERSON_IDS: &[&str] = &[
     "0",
     "1",
@@ -1093,10 +1073,20 @@ fn perception_takes_any_value_and_drops_leave_no_trace() {
         max_id_len: 3,
         ..PerceptionConfig::default()
     });
+    let keys: Vec<&str> = perception::KEYS
+        .iter()
+        .copied()
+        .chain(["WordRecognized", perception::PERSON_PREFIX])
+        .collect();
+    let fields: Vec<&str> = perception::PERSON_FIELDS
+        .iter()
+        .copied()
+        .chain(["Unknown"])
+        .collect();
     let mut now = Duration::ZERO;
     let mut window: Option<u32> = None;
     for i in 0..20_000u32 {
-        let mut key = pick(&mut rng, PERCEPTION_KEYS).to_string();
+        let mut key = pick(&mut rng, &keys).to_string();
         if key.ends_with('/') {
             if rng.chance(0.02) {
                 // A person id that never ends.
@@ -1105,7 +1095,7 @@ fn perception_takes_any_value_and_drops_leave_no_trace() {
                 key.push_str(pick(&mut rng, PERSON_IDS));
             }
             key.push('/');
-            key.push_str(pick(&mut rng, PERSON_FIELDS));
+            key.push_str(pick(&mut rng, &fields));
         }
         let value = perception_value(&mut rng, &key);
         for est in [&mut p, &mut small] {

@@ -15,29 +15,11 @@
 
 use libfuzzer_sys::fuzz_target;
 use sar_adapt::daemon::word_hypotheses;
-use sar_adapt::game::perception::{Ingest, Perception, PerceptionConfig};
+use sar_adapt::game::perception::{Ingest, Perception, PerceptionConfig, KEYS, PERSON_FIELDS};
 use sar_adapt::session::PerceptionSummary;
 use sar_adapt::wire::MAX_DEPTH;
 use std::time::Duration;
 
-const FIXED: [&str; 7] = [
-    "FaceDetected",
-    "PeoplePerception/PeopleList",
-    "PeoplePerception/JustArrived",
-    "PeoplePerception/JustLeft",
-    "GazeAnalysis/PersonStartsLookingAtRobot",
-    "GazeAnalysis/PersonStopsLookingAtRobot",
-    "FaceCharacteristics/PersonSmiling",
-];
-const FIELDS: [&str; 7] = [
-    "GazeDirection",
-    "HeadAngles",
-    "IsLookingAtRobot",
-    "LookingAtRobotScore",
-    "SmileProperties",
-    "IsFaceDetected",
-    "NotAField",
-];
 const IDS: [&str; 16] = [
     "0",
     "1",
@@ -60,12 +42,13 @@ const IDS: [&str; 16] = [
 fn key(ctrl: u8, aux: u8) -> String {
     let id = IDS[usize::from(aux & 15)];
     match ctrl & 15 {
-        k @ 0..=6 => FIXED[usize::from(k)].to_string(),
+        k @ 0..=6 => KEYS[usize::from(k)].to_string(),
         k @ 7..=13 => format!(
             "PeoplePerception/Person/{id}/{}",
-            FIELDS[usize::from(k - 7)]
+            PERSON_FIELDS[usize::from(k - 7)]
         ),
-        14 => "WordRecognized".to_string(),
+        14 if aux & 16 == 0 => "WordRecognized".to_string(),
+        14 => format!("PeoplePerception/Person/{id}/NotAField"),
         _ => format!("PeoplePerception/Person/{id}"),
     }
 }
