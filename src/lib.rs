@@ -5,56 +5,93 @@
 //! behaviour with Q-learning. This crate is the library; `src/main.rs` is a
 //! thin command line over [`cli`].
 //!
+//! # Layout
+//!
+//! The folders are the map; each folder's `mod.rs` says why it exists.
+//!
+//! | path | what | may import |
+//! |---|---|---|
+//! | [`model`], [`engagement`], [`rng`], [`session`], [`wire`] | shared definitions: the state space and actions (with their containers [`model::PerLevel`], [`model::PerAction`]), the engagement function, the portable generator, the session-record format, the daemon-shim protocol | each other, [`assets`] |
+//! | [`learn`] | the offline side: user models, reward, training, evaluation, solving, fitting, off-policy evaluation, the Q-table file | shared definitions only: nothing from [`game`], [`daemon`], [`sim`] or [`cli`] |
+//! | [`game`] | one session, pure: the quiz state machine, languages, spoken forms, answers, recipes, personalities, perception, calibration | shared definitions, [`config`]; of [`learn`] only the Q-table ([`learn::qtable`]) |
+//! | [`daemon`] | the robot's shell: sockets, timers, files, signals | anything but [`cli`] and [`sim`] |
+//! | [`sim`] | the simulated robot and person ([`sim::SimulatedPepper`]) and its shell | [`game`] (recipes, words), [`learn::usermodel`], shared definitions |
+//! | [`cli`] | one file per subcommand | everything |
+//! | [`assets`], [`config`], [`fsutil`], [`svg`] | infrastructure: checked TOML loading, the daemon's config, careful file handling, SVG charts | [`fsutil`]; [`config`] also the game's labels |
+//!
+//! The two import rules on [`learn`] and [`game`] are checked by a test
+//! (`learn::tests`), so the learner can be read, run and trusted without
+//! the robot.
+//!
 //! ## Architecture map
 //!
 //! Functional core (pure, deterministic, no I/O: inputs and time in,
 //! robot commands and records out):
 //! - [`model`]: the one definition of the state space (gaze, smile, answer,
 //!   engagement: 90 states with a dense index) and the three actions, plus
-//!   the [`model::Schema`] written into Q-table files. Trainer, simulator
-//!   and daemon all use it, so the policy learned is the policy run.
+//!   the [`model::Schema`] written into Q-table files and the containers
+//!   keyed by them ([`model::PerLevel`], [`model::PerAction`]). Trainer,
+//!   simulator and daemon all use it, so the policy learned is the policy
+//!   run.
 //! - [`engagement`]: the engagement level as a function of gaze, smile,
 //!   answer and the previous level (weights in `assets/engagement.toml`).
-//! - [`usermodel`]: simulated healthy and MCI users
-//!   (`assets/user-models/*.toml`), checked on load, compiled to alias tables.
-//! - [`reward`]: the reward function as data (`assets/reward.toml`).
-//! - [`env`]: the simulated-user MDP the trainer and evaluator share.
-//! - [`train`]: the paper's tabular Q-learning and its convergence measures.
-//! - [`policy`]: greedy-on-a-table and the baselines (random, fixed, rule).
-//! - [`eval`]: policy evaluation with common random numbers and 95% CIs.
-//! - [`exact`]: exact evaluation, propagating the distribution over
-//!   (hidden level, observed state): every measure of `eval` without noise.
-//! - [`solve`]: the best fixed state -> action table under exact
-//!   evaluation, and upper bounds (hidden level known; whole-session memory).
-//! - [`logs`]: session records as learning data (read and checked), and
-//!   sessions simulated with an exploring logging policy.
-//! - [`fit`]: user models fitted to session records (EM for an
-//!   input-output hidden Markov model).
-//! - [`ope`]: off-policy evaluation of a new table from logged sessions
-//!   (weighted importance sampling, doubly robust, bootstrap intervals).
-//! - [`sensitivity`]: a policy's losses when the users differ from the model.
-//! - [`figures`]: the README's learning figures, computed in one place.
-//! - [`qtable`]: the Q-table and its checked binary file format.
+//! - [`learn`], the offline side:
+//!   - [`learn::usermodel`]: simulated healthy and MCI users
+//!     (`assets/user-models/*.toml`), checked on load, compiled to alias
+//!     tables.
+//!   - [`learn::reward`]: the reward function as data (`assets/reward.toml`).
+//!   - [`learn::env`]: the simulated-user MDP the trainer and evaluator share.
+//!   - [`learn::train`]: the paper's tabular Q-learning and its convergence
+//!     measures.
+//!   - [`learn::policy`]: greedy-on-a-table and the baselines (random,
+//!     fixed, rule).
+//!   - [`learn::eval`]: policy evaluation with common random numbers and
+//!     95% CIs.
+//!   - [`learn::exact`]: exact evaluation, propagating the distribution over
+//!     (hidden level, observed state): every measure of `eval` without noise.
+//!   - [`learn::solve`]: the best fixed state -> action table under exact
+//!     evaluation, and upper bounds (hidden level known; whole-session
+//!     memory).
+//!   - [`learn::logs`]: session records as learning data (read and checked),
+//!     and sessions simulated with an exploring logging policy.
+//!   - [`learn::fit`]: user models fitted to session records (EM for an
+//!     input-output hidden Markov model).
+//!   - [`learn::ope`]: off-policy evaluation of a new table from logged
+//!     sessions (weighted importance sampling, doubly robust, bootstrap
+//!     intervals).
+//!   - [`learn::sensitivity`]: a policy's losses when the users differ from
+//!     the model.
+//!   - [`learn::figures`]: the README's learning figures, computed in one
+//!     place.
+//!   - [`learn::qtable`]: the Q-table and its checked binary file format.
 //! - [`rng`]: the portable seeded generator and alias sampling.
-//! - [`perception`]: raw NAOqi ALMemory values to one question's gaze (head
-//!   pose plus eyes, signed and centred by the calibration) and smile
-//!   (bounded: 8 people, 64-byte ids).
-//! - [`recipe`], [`answer`], [`personality`]: the quiz content
-//!   (`assets/recipes/`), understanding spoken answers (number words, yes
-//!   and no), and rendering an action as a personality's words, voice and
-//!   animation (`assets/personalities/`), less the animations the robot
-//!   lacks (a fallback gesture instead).
-//! - [`game`]: one session as a state machine: the robot taken over and
-//!   the language set (again after each resume), greeting, instructions,
-//!   the 8 questions in five stages, feedback chosen by the greedy policy,
-//!   pauses when the robot is lost, goodbye, the robot given back; every
-//!   utterance a step that only an `ok` reply finishes, with a policy per
-//!   command and reply code ([`game::reaction`]: hold and repeat after an
-//!   outage, retry, record a question the robot cannot listen for as
-//!   unanswerable); its output is commands and [`session`] records.
-//! - [`calibration`]: the once-per-robot gaze calibration as a state
-//!   machine (prompts, readings of head pose and eyes per target) and the
-//!   calibration file it writes (signs, centre, thresholds).
+//! - [`session`]: the session records (JSON Lines), written by the game and
+//!   read by [`learn::logs`] and `sar-adapt report`.
+//! - [`game`], one session:
+//!   - [`game::perception`]: raw NAOqi ALMemory values to one question's
+//!     gaze (head pose plus eyes, signed and centred by the calibration) and
+//!     smile (bounded: 8 people, 64-byte ids); [`game::perception::KEYS`] is
+//!     the one list of the keys it reads.
+//!   - [`game::language`] (the languages and [`game::language::PerLang`]),
+//!     [`game::words`] (spoken forms: normalising, number words both ways,
+//!     quantities, positions), [`game::recipe`] (the quiz content,
+//!     `assets/recipes/`; uses words and language), [`game::answer`]
+//!     (understanding spoken answers and yes/no; uses recipe and words,
+//!     never the other way), [`game::personality`] (rendering an action as
+//!     a personality's words, voice and animation, `assets/personalities/`,
+//!     less the animations the robot lacks: a fallback gesture instead).
+//!   - [`game`] itself: one session as a state machine: the robot taken
+//!     over and the language set (again after each resume), greeting,
+//!     instructions, the 8 questions in five stages, feedback chosen by the
+//!     greedy policy, pauses when the robot is lost, goodbye, the robot
+//!     given back; every utterance a step that only an `ok` reply finishes,
+//!     with a policy per command and reply code ([`game::reaction`]: hold
+//!     and repeat after an outage, retry, record a question the robot
+//!     cannot listen for as unanswerable); its output is commands and
+//!     [`session`] records.
+//!   - [`game::calibration`]: the once-per-robot gaze calibration as a state
+//!     machine (prompts, readings of head pose and eyes per target) and the
+//!     calibration file it writes (signs, centre, thresholds).
 //! - [`wire`]: the daemon-shim protocol 2 (MessagePack maps, reply codes)
 //!   and its bounded decoder (frame size, and values counted before
 //!   decoding), and [`wire::printable`] for peer text in log lines.
@@ -76,9 +113,11 @@
 //!   trigger), [`daemon::calibrate`] (`sar-adapt calibrate` on the same
 //!   sockets); after every shim hello it asks which animations the robot
 //!   has (`check_animations`).
-//! - [`sim`]: a simulated Pepper (a stand-in for the NAOqi shim on the same
-//!   protocol) with a simulated user, and faults to inject (NAOqi outages,
-//!   refused vocabularies); it drives the same core.
+//! - [`sim`]: the simulated Pepper, robot and person
+//!   ([`sim::SimulatedPepper`]: a stand-in for the NAOqi shim on the same
+//!   protocol, with a simulated person following a user model), and faults
+//!   to inject (NAOqi outages, refused vocabularies); it drives the same
+//!   core. Its `impl` is split by job (schedule, speech, person, frames).
 //! - [`config`]: the daemon's config over compiled-in defaults
 //!   (`assets/config/sar-adapt.toml`).
 //! - [`assets`]: size-limited, strictly checked TOML loading with one-line
@@ -98,16 +137,19 @@
 //! for each session (Autonomous Life, basic awareness). The tablet page
 //! (`assets/tablet/`) is a NAOqi app fed through ALMemory.
 //!
-//! Data flow, offline: user model + engagement + reward -> [`env::Env`] ->
-//! [`train::train`] -> [`qtable::QTable`] file -> [`policy::Policy`] ->
-//! [`eval::evaluate`] / [`exact::evaluate`]; [`solve::best_table`] is the
-//! reference. From a study: session records -> [`logs`] -> [`fit::fit`] ->
-//! a user model -> train or solve -> [`ope::evaluate`] on the same records
-//! -> a Q-table copied to the robot. The learning modules import nothing
-//! from the game, the daemon, the simulator or the CLI. On the robot: NAOqi events -> shim -> gate -> link ->
-//! [`perception`] -> [`engagement`] -> [`game`] (greedy action from the
-//! Q-table) -> [`personality`] -> commands -> router -> gate -> shim ->
-//! ALTextToSpeech and ALAnimationPlayer.
+//! Data flow, offline (all in [`learn`]): user model + engagement + reward
+//! -> [`learn::env::Env`] -> [`learn::train::train`] ->
+//! [`learn::qtable::QTable`] file -> [`learn::policy::Policy`] ->
+//! [`learn::eval::evaluate`] / [`learn::exact::evaluate`];
+//! [`learn::solve::best_table`] is the reference. From a study: session
+//! records -> [`learn::logs`] -> [`learn::fit::fit`] -> a user model ->
+//! train or solve -> [`learn::ope::evaluate`] on the same records -> a
+//! Q-table copied to the robot.
+//!
+//! Data flow, on the robot: NAOqi events -> shim -> gate -> link ->
+//! [`game::perception`] -> [`engagement`] -> [`game`] (greedy action from
+//! the Q-table) -> [`game::personality`] -> commands -> router -> gate ->
+//! shim -> ALTextToSpeech and ALAnimationPlayer.
 
 #![forbid(unsafe_code)]
 

@@ -600,7 +600,7 @@ pub(crate) fn explicit_position(lang: Language, t: &[&str], n: usize) -> Option<
     (p < n).then_some(p)
 }
 
-/// The position phrases [`match_answer`] understands for `n` options, as
+/// The position phrases [`crate::game::answer::match_answer`] understands for `n` options, as
 /// vocabulary for the speech recogniser.
 pub fn position_phrases(lang: Language, n: usize) -> Vec<String> {
     let n = n.min(4);
