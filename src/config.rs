@@ -10,7 +10,7 @@
 //! `/tmp/sar-adapt-<uid>`; both are created 0700.
 
 use crate::assets::{self, AssetError, Checker, Source};
-use crate::perception::PerceptionConfig;
+use crate::game::perception::PerceptionConfig;
 use serde::Deserialize;
 use std::net::IpAddr;
 use std::path::{Path, PathBuf};
@@ -224,7 +224,7 @@ impl Config {
             );
         }
         let s = &self.session;
-        if crate::personality::Personality::from_label(&s.personality).is_none() {
+        if crate::game::personality::Personality::from_label(&s.personality).is_none() {
             c.fail(
                 "session.personality",
                 format!("`{}`: expected extrovert or introvert", s.personality),
@@ -236,7 +236,7 @@ impl Config {
                 format!("`{}`: expected healthy or mci", s.profile),
             );
         }
-        if crate::recipe::Language::from_code(&s.language).is_none() {
+        if crate::game::language::Language::from_code(&s.language).is_none() {
             c.fail(
                 "session.language",
                 format!("`{}`: expected it or en", s.language),
@@ -259,13 +259,13 @@ impl Config {
             86400.0,
         );
         c.range("session.pause_timeout_s", s.pause_timeout_s, 1.0, 86400.0);
-        if crate::condition::Condition::from_label(&s.condition).is_none() {
+        if crate::game::condition::Condition::from_label(&s.condition).is_none() {
             c.fail(
                 "session.condition",
                 format!(
                     "`{}`: {}",
                     s.condition,
-                    crate::condition::Condition::EXPECTED
+                    crate::game::condition::Condition::EXPECTED
                 ),
             );
         }

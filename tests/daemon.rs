@@ -4,8 +4,8 @@
 mod common;
 
 use common::*;
+use sar_adapt::learn::qtable::{Provenance, QTable};
 use sar_adapt::model::{Action, Answer, Engagement, Gaze, Smile, State};
-use sar_adapt::qtable::{Provenance, QTable};
 use sar_adapt::session::{self, Record};
 use std::time::Duration;
 
@@ -192,7 +192,7 @@ fn a_whole_game_for_each_personality_and_profile() {
 fn always(action: Action) -> QTable {
     let prov = Provenance {
         user_model: "healthy".into(),
-        hyperparameters: sar_adapt::train::TrainConfig::default().hyperparameters(),
+        hyperparameters: sar_adapt::learn::train::TrainConfig::default().hyperparameters(),
         sar_adapt_version: sar_adapt::VERSION.into(),
         commit: None,
     };
@@ -661,7 +661,7 @@ fn outage_game(spec: &str, seed: u64) -> u64 {
         assert!(seen.insert(key), "{spec}: said twice: {h}");
     }
     let count = |st: &str| heard.iter().filter(|h| h["stage"] == st).count();
-    let recipe = sar_adapt::recipe::Recipe::resolve("pasta-al-pomodoro").unwrap();
+    let recipe = sar_adapt::game::recipe::Recipe::resolve("pasta-al-pomodoro").unwrap();
     assert_eq!(count("greeting"), 1, "{spec}");
     assert_eq!(
         count("instruction"),
@@ -794,8 +794,8 @@ fn a_question_the_robot_cannot_listen_for_is_not_asked_and_not_counted_wrong() {
 
 #[test]
 fn the_calibration_measures_the_simulated_persons_signs_and_its_thresholds_classify_their_gaze() {
-    use sar_adapt::calibration::GazeCalibration;
-    use sar_adapt::perception::{gaze_of_direction, looking_direction, PerceptionConfig};
+    use sar_adapt::game::calibration::GazeCalibration;
+    use sar_adapt::game::perception::{gaze_of_direction, looking_direction, PerceptionConfig};
     // A NAOqi that reports pitch the other way from the default (up positive).
     let signs = [1.0, -1.0, 1.0, -1.0];
     let tmp = Tmp::new("calib");

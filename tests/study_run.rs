@@ -8,8 +8,8 @@
 mod common;
 
 use common::*;
+use sar_adapt::learn::qtable::QTable;
 use sar_adapt::model::{Action, Answer, Engagement, Gaze, Smile, State};
-use sar_adapt::qtable::QTable;
 use sar_adapt::session::{self, Record};
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -163,7 +163,7 @@ fn a_small_study_from_the_caregivers_choices_to_the_csv_and_the_report() {
     let log = std::fs::read_to_string(tmp.path("daemon.log")).unwrap_or_default();
     assert!(status.is_some_and(|s| s.success()), "daemon: {log}");
     let sessions_dir = state.join("sessions");
-    let files = sar_adapt::logs::expand(std::slice::from_ref(&sessions_dir)).unwrap();
+    let files = sar_adapt::learn::logs::expand(std::slice::from_ref(&sessions_dir)).unwrap();
     assert_eq!(files.len(), 6, "{log}");
 
     // The records: who played, under which condition, and how each action
@@ -224,7 +224,7 @@ fn a_small_study_from_the_caregivers_choices_to_the_csv_and_the_report() {
                 let s = state_of(state);
                 let base = match e.2 {
                     "learned" => tables[profile.as_str()].greedy(s),
-                    _ => sar_adapt::policy::rule(s),
+                    _ => sar_adapt::learn::policy::rule(s),
                 };
                 let probs = action_probs.expect("exploration records every probability");
                 for a in Action::ALL {
@@ -285,9 +285,9 @@ fn a_small_study_from_the_caregivers_choices_to_the_csv_and_the_report() {
     }
     // Every column is documented in the README.
     let readme = std::fs::read_to_string(repo().join("README.md")).unwrap();
-    for c in sar_adapt::dataset::SESSION_COLUMNS
+    for c in sar_adapt::study::dataset::SESSION_COLUMNS
         .iter()
-        .chain(sar_adapt::dataset::QUESTION_COLUMNS)
+        .chain(sar_adapt::study::dataset::QUESTION_COLUMNS)
     {
         assert!(
             readme.contains(&format!("`{c}`")),
@@ -405,7 +405,7 @@ fn a_small_study_from_the_caregivers_choices_to_the_csv_and_the_report() {
     assert!(!ok && err.contains("--yes"), "{err}");
     let (ok, out, err) = sar(&["participants", "--state-dir", st, "erase", "P03", "--yes"]);
     assert!(ok && out.contains("2 session files"), "{out}{err}");
-    let left = sar_adapt::logs::expand(std::slice::from_ref(&sessions_dir)).unwrap();
+    let left = sar_adapt::learn::logs::expand(std::slice::from_ref(&sessions_dir)).unwrap();
     assert_eq!(left.len(), 4);
     for f in &left {
         assert!(!std::fs::read_to_string(f).unwrap().contains("\"P03\""));

@@ -89,7 +89,11 @@ pub fn user_model(s: &str) -> Result<String, String> {
 
 /// `--recipe`: a shipped recipe id or a recipe file.
 pub fn recipe(s: &str) -> Result<String, String> {
-    name_or_file(s, "shipped recipe", &crate::recipe::Recipe::builtin_ids())
+    name_or_file(
+        s,
+        "shipped recipe",
+        &crate::game::recipe::Recipe::builtin_ids(),
+    )
 }
 
 /// `--policy`: a baseline or a Q-table file.
@@ -165,7 +169,7 @@ mod tests {
         assert!(e.contains("stimulate-low"), "{e}");
         assert!(policy("/").is_ok());
         for b in BASELINES {
-            assert!(crate::policy::Policy::baseline(b).is_some(), "{b}");
+            assert!(crate::learn::policy::Policy::baseline(b).is_some(), "{b}");
         }
     }
 

@@ -69,7 +69,7 @@ pub fn run(a: Args) -> Outcome {
                 .replacen("`: ", ": ", 1),
         )
     })?;
-    crate::recipe::Recipe::resolve(&a.recipe).map_err(|e| Failure::Input(e.to_string()))?;
+    crate::game::recipe::Recipe::resolve(&a.recipe).map_err(|e| Failure::Input(e.to_string()))?;
     // A private directory removed on every way out (unless --keep).
     let tmp = tempfile::Builder::new()
         .prefix("sar-adapt-demo-")

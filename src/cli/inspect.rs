@@ -3,8 +3,8 @@
 
 use super::out::{outln, Out};
 use super::{Failure, Outcome};
+use crate::learn::qtable::{QTable, FORMAT_VERSION};
 use crate::model::{Action, State};
-use crate::qtable::{QTable, FORMAT_VERSION};
 use serde_json::json;
 use std::path::PathBuf;
 
@@ -28,7 +28,7 @@ pub fn run(a: Args) -> Outcome {
     let size = t.to_bytes().len();
     let mut out = Out::new();
     let excluded = crate::engagement::EngagementParams::builtin()
-        .map(|e| crate::exact::excluded_by_engagement(&e))
+        .map(|e| crate::learn::exact::excluded_by_engagement(&e))
         .unwrap_or_default();
     if a.json {
         let states: Vec<_> = State::all()

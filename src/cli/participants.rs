@@ -1,10 +1,10 @@
 //! `sar-adapt participants`: the study's participants in the state
-//! directory ([`crate::participants`]): list, add, set, show, export,
+//! directory ([`crate::study::participants`]): list, add, set, show, export,
 //! erase.
 
 use super::out::{outln, Out};
 use super::{Failure, Outcome};
-use crate::participants::{self, Participant};
+use crate::study::participants::{self, Participant};
 use std::path::{Path, PathBuf};
 
 /// Where the state directory is: `--state-dir`, else the config's
@@ -116,15 +116,15 @@ fn apply(p: &mut Participant, s: Settings) -> Result<(), Failure> {
         p.recipes = v.into_iter().map(|r| r.trim().to_string()).collect();
     }
     if let Some(v) = s.condition {
-        let sched = crate::condition::parse_schedule(&v).map_err(input)?;
+        let sched = crate::game::condition::parse_schedule(&v).map_err(input)?;
         p.conditions = sched.iter().map(|c| c.label().to_string()).collect();
     }
     p.check().map_err(input)?;
     for r in &p.recipes {
-        if crate::recipe::Recipe::builtin(r).is_none() {
+        if crate::game::recipe::Recipe::builtin(r).is_none() {
             eprintln!(
                 "sar-adapt: warning: recipe `{r}` is not built in (known: {}); the robot needs it in its assets_dir",
-                crate::recipe::Recipe::builtin_ids().join(", ")
+                crate::game::recipe::Recipe::builtin_ids().join(", ")
             );
         }
     }
@@ -259,7 +259,7 @@ fn export(state: &Path, id: &str, dir: &Path) -> Result<usize, Failure> {
         let to = sessions_dir.join(f.file_name().unwrap_or_default());
         crate::fsutil::write_atomic(&to, bytes.as_bytes()).map_err(|e| w(e, &to))?;
     }
-    let read = crate::dataset::read_paths(&files, Some(id)).map_err(Failure::Runtime)?;
+    let read = crate::study::dataset::read_paths(&files, Some(id)).map_err(Failure::Runtime)?;
     for pr in &read.problems {
         eprintln!("sar-adapt: warning: {pr}");
     }

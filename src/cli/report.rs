@@ -1,4 +1,4 @@
-//! `sar-adapt report`: the pictures people read ([`crate::report`]).
+//! `sar-adapt report`: the pictures people read ([`crate::study::report`]).
 //!
 //! - One session file and `--out FILE.svg` (or `.html`): its picture, in
 //!   the session's language.
@@ -11,7 +11,7 @@
 use super::out::{outln, Out};
 use super::participants::StateArgs;
 use super::{Failure, Outcome};
-use crate::report::{self, Lang, LocalClock};
+use crate::study::report::{self, Lang, LocalClock};
 use std::path::PathBuf;
 
 #[derive(clap::Args, Debug)]
@@ -39,7 +39,7 @@ fn write(path: &std::path::Path, text: &str) -> Result<(), Failure> {
 pub fn run(a: Args) -> Outcome {
     let mut out = Out::new();
     if let Some(p) = &a.participant {
-        crate::participants::check_id(p).map_err(Failure::Input)?;
+        crate::study::participants::check_id(p).map_err(Failure::Input)?;
     }
     if a.paths.is_empty() && a.participant.is_none() {
         return Err(Failure::Input(
@@ -53,8 +53,8 @@ pub fn run(a: Args) -> Outcome {
         .map(|e| e.to_string_lossy().to_lowercase())
         .unwrap_or_default();
     let paths = super::sessions::paths_or_state(a.paths.clone(), &a.state)?;
-    let read =
-        crate::dataset::read_paths(&paths, a.participant.as_deref()).map_err(Failure::Input)?;
+    let read = crate::study::dataset::read_paths(&paths, a.participant.as_deref())
+        .map_err(Failure::Input)?;
     // A file that cannot be used at all is the error itself (one line).
     if !(single && read.sessions.is_empty()) {
         for p in &read.problems {

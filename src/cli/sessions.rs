@@ -1,5 +1,5 @@
 //! `sar-adapt sessions export`: session records as two tidy CSV tables
-//! ([`crate::dataset`]) for pandas or R. Reads only: the records are never
+//! ([`crate::study::dataset`]) for pandas or R. Reads only: the records are never
 //! changed.
 
 use super::out::{outln, Out};
@@ -31,10 +31,13 @@ enum Cmd {
 }
 
 /// Writes `sessions.csv` and `questions.csv` into `dir`.
-pub(crate) fn write_csv(sessions: &[crate::dataset::Session], dir: &Path) -> Result<(), Failure> {
+pub(crate) fn write_csv(
+    sessions: &[crate::study::dataset::Session],
+    dir: &Path,
+) -> Result<(), Failure> {
     crate::fsutil::create_dirs(dir)
         .map_err(|e| Failure::Runtime(format!("cannot create {}: {e}", dir.display())))?;
-    let (s, q) = crate::dataset::to_csv(sessions);
+    let (s, q) = crate::study::dataset::to_csv(sessions);
     for (name, text) in [("sessions.csv", s), ("questions.csv", q)] {
         let f = dir.join(name);
         crate::fsutil::write_atomic(&f, text.as_bytes())
@@ -64,10 +67,10 @@ pub fn run(a: Args) -> Outcome {
             state,
         } => {
             if let Some(p) = &participant {
-                crate::participants::check_id(p).map_err(Failure::Input)?;
+                crate::study::participants::check_id(p).map_err(Failure::Input)?;
             }
             let paths = paths_or_state(paths, &state)?;
-            let read = crate::dataset::read_paths(&paths, participant.as_deref())
+            let read = crate::study::dataset::read_paths(&paths, participant.as_deref())
                 .map_err(Failure::Input)?;
             for p in &read.problems {
                 eprintln!("sar-adapt: warning: {p}");

@@ -40,10 +40,11 @@ pub mod study;
 
 use crate::config::{self, Config, Endpoint};
 use crate::engagement::EngagementParams;
+use crate::game::language::Language;
+use crate::game::perception::{Ingest, Perception};
+use crate::game::personality::{Personality, PersonalityProfile};
+use crate::game::recipe::Recipe;
 use crate::game::{BargeIn, Ctx, Effect, Game, Profile, Setup, Timing};
-use crate::perception::{Ingest, Perception};
-use crate::personality::{Personality, PersonalityProfile};
-use crate::recipe::{Language, Recipe};
 use crate::session::Record;
 use crate::wire::{self, DaemonMessage, ReplyCode, ShimMessage, PROTOCOL_VERSION};
 use link::{Link, LinkCounters};
@@ -328,7 +329,7 @@ struct Caregiver {
     /// starts until it is.
     participant_pending: Option<String>,
     /// The condition of the next session (`SarAdapt/Condition`).
-    condition: Option<crate::condition::Condition>,
+    condition: Option<crate::game::condition::Condition>,
 }
 
 /// Fixed settings of a run, derived from the config.
@@ -444,7 +445,7 @@ async fn main_loop(mut cfg: Config, opts: RunOptions) -> Result<RunSummary, RunE
     claim::check_endpoints(&[&ev, &cmd]).map_err(RunError::Refused)?;
     // The gaze calibration (`sar-adapt calibrate`) overrides the gaze keys;
     // a bad file is bad input (exit 2).
-    match crate::calibration::apply_configured(&mut cfg)
+    match crate::game::calibration::apply_configured(&mut cfg)
         .map_err(|e| RunError::Refused(e.to_string()))?
     {
         Some(p) => info!(
@@ -453,7 +454,7 @@ async fn main_loop(mut cfg: Config, opts: RunOptions) -> Result<RunSummary, RunE
         ),
         None => info!(
             "no gaze calibration at {}: the config's [perception] gaze keys are used (run `sar-adapt calibrate` once per robot)",
-            crate::calibration::configured_path(&cfg).display()
+            crate::game::calibration::configured_path(&cfg).display()
         ),
     }
     let assets = load_assets(&cfg)?;
@@ -741,7 +742,7 @@ impl Shell {
             "SarAdapt/Participant" => self.pick_participant(value, now),
             "SarAdapt/Condition" => match caregiver_text(value)
                 .as_deref()
-                .and_then(crate::condition::Condition::from_label)
+                .and_then(crate::game::condition::Condition::from_label)
             {
                 Some(c) => {
                     if let Some(n) = self.logs.caregiver.allow(now) {
@@ -889,7 +890,7 @@ impl Shell {
             info!("caregiver cleared the participant: the next session uses the config's settings");
             return;
         }
-        if let Err(e) = crate::participants::check_id(id) {
+        if let Err(e) = crate::study::participants::check_id(id) {
             self.summary.events_rejected += 1;
             if let Some(n) = self.logs.caregiver.allow(now) {
                 warn!("SarAdapt/Participant refused: {e}{}", lograte::note(n));
@@ -1003,7 +1004,7 @@ impl Shell {
             .condition
             .take()
             .or_else(|| p.map(|p| p.next().0))
-            .or_else(|| crate::condition::Condition::from_label(&s.condition))
+            .or_else(|| crate::game::condition::Condition::from_label(&s.condition))
             .unwrap_or_default();
         let study = crate::game::Study {
             participant: p.map(|p| p.id.clone()),

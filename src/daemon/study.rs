@@ -3,8 +3,8 @@
 //! session (their rotation), ready for the session's start.
 
 use crate::config::Config;
-use crate::participants::{self, Participant};
-use crate::recipe::Recipe;
+use crate::game::recipe::Recipe;
+use crate::study::participants::{self, Participant};
 use std::path::PathBuf;
 
 /// A participant ready to play.

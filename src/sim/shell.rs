@@ -1,4 +1,4 @@
-//! The simulated Pepper on the wire: [`super::SimUser`] behind the two
+//! The simulated Pepper on the wire: [`super::SimulatedPepper`] behind the two
 //! ZeroMQ pipes of [`crate::wire`], exactly where the Python shim sits.
 //!
 //! The daemon binds both endpoints; the sim connects a PUSH socket to
@@ -17,9 +17,9 @@
 //! of real time (never scaled) and sleeps until the next due item.
 //! Malformed messages are counted and logged (rate-limited), never fatal.
 
-use super::{Faults, GazeSigns, SimCounters, SimUser, Truth, Utterance};
-use crate::recipe::Recipe;
-use crate::usermodel::UserModel;
+use super::{Faults, GazeSigns, SimCounters, SimulatedPepper, Truth, Utterance};
+use crate::game::recipe::Recipe;
+use crate::learn::usermodel::UserModel;
 use crate::wire::{self, ShimMessage};
 use log::{info, warn};
 use std::io::Write as _;
@@ -419,7 +419,7 @@ enum Next {
 
 async fn main_loop(opts: &SimOptions, p: Prepared) -> Result<SimSummary, String> {
     let t0 = Instant::now();
-    let mut core = SimUser::new(&p.model, opts.seed, opts.speed, wall_now())
+    let mut core = SimulatedPepper::new(&p.model, opts.seed, opts.speed, wall_now())
         .with_gaze_signs(opts.gaze_signs)
         .with_faults(opts.faults.clone());
     for r in &p.recipes {
@@ -463,7 +463,7 @@ async fn main_loop(opts: &SimOptions, p: Prepared) -> Result<SimSummary, String>
             Err(r) => break 'connect r,
         };
         info!("connected to the daemon");
-        link.send(&SimUser::hello());
+        link.send(&SimulatedPepper::hello());
         // A new connection: the caregiver picks (again) for the session to come.
         let mut picked_for: Option<u32> = None;
         let mut last_heard = Instant::now();
