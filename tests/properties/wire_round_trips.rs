@@ -108,14 +108,27 @@ pub(crate) fn mutated_valid_messages_never_panic() {
 #[test]
 pub(crate) fn deep_wide_and_huge_inputs_are_refused_cheaply() {
     // Deep nesting inside an event value.
+    // The bytes are written directly: building, encoding and dropping a
+    // 30,000-deep `Value` recurses as deep, and the test's own stack is not
+    // what is under test.
     for depth in [MAX_DEPTH * 2, 1_000, 30_000] {
-        let m = map(vec![
-            ("type", s("event")),
-            ("key", s("FaceDetected")),
-            ("value", nested(depth, Value::Nil)),
-            ("ts", Value::F64(1.0)),
-        ]);
-        let b = write_value(&m);
+        let mut b = write_value(&map(vec![("type", s("event")), ("key", s("FaceDetected"))]));
+        b[0] = 0x84; // four entries: value and ts follow
+        b.extend_from_slice(&write_value(&s("value")));
+        b.extend(std::iter::repeat_n(0x91u8, depth)); // [[[... nil ...]]]
+        b.push(0xc0);
+        b.extend_from_slice(&write_value(&s("ts")));
+        b.extend_from_slice(&write_value(&Value::F64(1.0)));
+        if depth <= MAX_DEPTH * 2 {
+            // The same bytes as the `Value` the decoder would have been given.
+            let m = map(vec![
+                ("type", s("event")),
+                ("key", s("FaceDetected")),
+                ("value", nested(depth, Value::Nil)),
+                ("ts", Value::F64(1.0)),
+            ]);
+            assert_eq!(write_value(&m), b);
+        }
         let r = decode_shim(&b);
         assert!(r.is_err(), "depth {depth} accepted");
     }
