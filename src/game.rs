@@ -254,7 +254,9 @@ impl CommandKind {
     /// The kind of a command message (`None` for hello and heartbeat).
     pub fn of(m: &DaemonMessage) -> Option<CommandKind> {
         match m {
-            DaemonMessage::Hello { .. } | DaemonMessage::Heartbeat { .. } => None,
+            DaemonMessage::Hello { .. }
+            | DaemonMessage::Heartbeat { .. }
+            | DaemonMessage::Publish { .. } => None,
             DaemonMessage::Say { .. } => Some(CommandKind::Say),
             DaemonMessage::Animate { .. } => Some(CommandKind::Animate),
             DaemonMessage::SetVocabulary { .. } => Some(CommandKind::SetVocabulary),
@@ -407,6 +409,8 @@ enum Cause {
     Link,
     /// A reply said NAOqi is down.
     Reply,
+    /// The caregiver paused the session (`SarAdapt/Pause`).
+    Caregiver,
 }
 
 /// An answer heard while its question was still being said (barge-in `wait`).
@@ -446,6 +450,10 @@ pub struct Game {
     /// Whether `session` and `set_language` went out (and the language's
     /// reply came) since the game started or last paused.
     robot_taken: bool,
+    /// The caregiver paused (held until they resume, whatever the link does).
+    held: bool,
+    /// Why the session ended (its `end` record's reason).
+    end_reason: Option<String>,
     out: Vec<Effect>,
 }
 
@@ -476,6 +484,8 @@ impl Game {
             unanswerable_run: 0,
             answers_ignored: 0,
             robot_taken: false,
+            held: false,
+            end_reason: None,
             out: Vec::new(),
         };
         g.out.push(Effect::Record(Box::new(Record::Start {
@@ -507,6 +517,66 @@ impl Game {
     /// Whether the game is paused because the robot is lost (or NAOqi down).
     pub fn paused(&self) -> bool {
         self.paused.is_some()
+    }
+
+    /// The session's id.
+    pub fn session_id(&self) -> &str {
+        &self.setup.session_id
+    }
+
+    /// The participant playing, if any.
+    pub fn participant(&self) -> Option<&str> {
+        self.setup.study.participant.as_deref()
+    }
+
+    /// Why the session ended (`None` while it runs).
+    pub fn end_reason(&self) -> Option<&str> {
+        self.end_reason.as_deref()
+    }
+
+    /// Whether the caregiver has paused the session.
+    pub fn held(&self) -> bool {
+        self.held
+    }
+
+    /// The question being asked (1-based) and how many there are; `None`
+    /// before the first question.
+    pub fn question(&self) -> (usize, usize) {
+        let asked = match &self.phase {
+            Phase::Ask { q, .. } | Phase::Listen { q, .. } => q + 1,
+            Phase::Ending { .. } | Phase::Finish { .. } | Phase::Done => self.decisions.len(),
+            _ => self.decisions.len().min(self.total()),
+        };
+        (asked, self.total())
+    }
+
+    /// The caregiver pauses the session (`SarAdapt/Pause`): speech stops,
+    /// nothing more is said, answers are not heard, and the interrupted
+    /// step is said again on [`Game::release`]. A caregiver's pause does
+    /// not time out (they can stop the session instead).
+    pub fn hold(&mut self, ctx: &mut Ctx) -> Vec<Effect> {
+        if self.phase == Phase::Done || self.held {
+            return self.effects();
+        }
+        self.held = true;
+        if !self.paused() {
+            self.pause(ctx.now, Cause::Caregiver);
+            self.send(CommandKind::StopAll, |id| DaemonMessage::StopAll { id });
+        }
+        self.effects()
+    }
+
+    /// The caregiver resumes: "welcome back", then the interrupted step
+    /// (once the robot is there, if it was lost meanwhile).
+    pub fn release(&mut self, ctx: &mut Ctx) -> Vec<Effect> {
+        if self.phase == Phase::Done || !self.held {
+            return self.effects();
+        }
+        self.held = false;
+        if matches!(self.paused, Some((_, Cause::Caregiver))) {
+            self.resume(ctx);
+        }
+        self.effects()
     }
 
     /// The decisions taken so far.
@@ -561,6 +631,7 @@ impl Game {
         match self.paused {
             Some((_, Cause::Link)) => format!("{p} (paused: robot lost)"),
             Some((_, Cause::Reply)) => format!("{p} (paused: NAOqi down)"),
+            Some((_, Cause::Caregiver)) => format!("{p} (paused by the caregiver)"),
             None => p,
         }
     }
@@ -992,6 +1063,11 @@ impl Game {
         }
         if !up {
             self.pause(ctx.now, Cause::Link);
+        } else if self.held {
+            // Back, but the caregiver's pause holds.
+            if let Some((_, c)) = &mut self.paused {
+                *c = Cause::Caregiver;
+            }
         } else if self.paused() {
             self.resume(ctx);
         } else if matches!(self.phase, Phase::Saying(_, Sending::Retry { .. })) {
@@ -1110,15 +1186,22 @@ impl Game {
 
     /// Stops the session now (SIGTERM): stop speaking, write the end.
     pub fn stop(&mut self, ctx: &mut Ctx) -> Vec<Effect> {
+        self.stop_because(ctx, "stopped")
+    }
+
+    /// Stops the session now with this `end` reason (`caregiver_stopped`:
+    /// the caregiver's stop, `SarAdapt/Stop`).
+    pub fn stop_because(&mut self, ctx: &mut Ctx, reason: &str) -> Vec<Effect> {
         if self.phase != Phase::Done {
             self.send(CommandKind::StopAll, |id| DaemonMessage::StopAll { id });
-            self.end(ctx, "stopped");
+            self.end(ctx, reason);
         }
         self.effects()
     }
 
     fn end(&mut self, ctx: &Ctx, reason: &str) {
         self.phase = Phase::Done;
+        self.end_reason = Some(reason.to_string());
         self.pending.clear();
         // The robot goes back to how it was before the session (the shim
         // also gives it back when it exits).
@@ -1142,6 +1225,9 @@ impl Game {
     pub fn tick(&mut self, ctx: &mut Ctx) -> Vec<Effect> {
         if let Some((since, cause)) = self.paused {
             let held = ctx.now.saturating_sub(since);
+            if cause == Cause::Caregiver {
+                return self.effects();
+            }
             if held >= self.timing.pause_timeout {
                 self.end(ctx, "robot_lost");
             } else if cause == Cause::Reply && held >= self.timing.hold_retry {

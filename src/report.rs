@@ -109,6 +109,11 @@ pub fn reason_text(l: Lang, r: Option<&str>) -> String {
             "stopped: the robot could not speak",
         ),
         Some("stopped") => t(l, "fermata dall'operatore", "stopped by the operator"),
+        Some("caregiver_stopped") => t(
+            l,
+            "fermata dal caregiver dal tablet",
+            "stopped by the caregiver at the tablet",
+        ),
         Some(_) => t(l, "interrotta", "stopped"),
         None => t(
             l,

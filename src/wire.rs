@@ -78,6 +78,13 @@ pub const MAX_PATHS: usize = 512;
 pub const MAX_OPTIONS: usize = 16;
 /// Longest reply `code`, in bytes.
 pub const MAX_CODE_BYTES: usize = 64;
+/// Every `publish` key starts with this (the daemon raises only its own
+/// ALMemory events).
+pub const PUBLISH_PREFIX: &str = "SarAdapt/";
+/// Longest `publish` key.
+pub const MAX_PUBLISH_KEY: usize = 64;
+/// Longest `publish` value (the state with its list of participants).
+pub const MAX_PUBLISH_BYTES: usize = 32 * 1024;
 
 /// Messages from the shim to the daemon (`events` pipe).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -254,6 +261,16 @@ pub enum DaemonMessage {
         #[serde(default)]
         options: Vec<String>,
     },
+    /// Raise the ALMemory event `key` (under [`PUBLISH_PREFIX`]) with the
+    /// string `value` (JSON text, at most [`MAX_PUBLISH_BYTES`]): the
+    /// daemon's state for the tablet page (`SarAdapt/State`). The shim
+    /// shows the page first (`showWebview`, once per NAOqi connection) on
+    /// a robot with a tablet.
+    Publish {
+        id: u64,
+        key: String,
+        value: String,
+    },
 }
 
 impl DaemonMessage {
@@ -268,7 +285,8 @@ impl DaemonMessage {
             | DaemonMessage::CheckAnimations { id, .. }
             | DaemonMessage::Session { id, .. }
             | DaemonMessage::StopAll { id }
-            | DaemonMessage::Tablet { id, .. } => Some(*id),
+            | DaemonMessage::Tablet { id, .. }
+            | DaemonMessage::Publish { id, .. } => Some(*id),
         }
     }
 }
@@ -633,8 +651,29 @@ pub fn decode_daemon(bytes: &[u8]) -> Result<DaemonMessage, DecodeError> {
             }
             list("options", options, MAX_OPTIONS)?;
         }
+        DaemonMessage::Publish { key, value, .. } => check_publish(key, value)?,
     }
     Ok(m)
+}
+
+/// The bounds of a `publish`: a key under [`PUBLISH_PREFIX`] of at most
+/// [`MAX_PUBLISH_KEY`] printable bytes, a value of at most
+/// [`MAX_PUBLISH_BYTES`].
+pub fn check_publish(key: &str, value: &str) -> Result<(), DecodeError> {
+    if !key.starts_with(PUBLISH_PREFIX)
+        || key.len() > MAX_PUBLISH_KEY
+        || key.chars().any(|c| c.is_control() || c == ' ')
+    {
+        return Err(DecodeError::Invalid(format!(
+            "`key` must start with {PUBLISH_PREFIX}, without spaces, at most {MAX_PUBLISH_KEY} bytes"
+        )));
+    }
+    if value.len() > MAX_PUBLISH_BYTES {
+        return Err(DecodeError::Invalid(format!(
+            "`value` longer than {MAX_PUBLISH_BYTES} bytes"
+        )));
+    }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -717,6 +756,11 @@ mod tests {
                 id: 7,
                 paths: vec!["animations/Stand/Gestures/Hey_1".into()],
             },
+            DaemonMessage::Publish {
+                id: 9,
+                key: "SarAdapt/State".into(),
+                value: "{\"daemon\":\"idle\"}".into(),
+            },
             DaemonMessage::Session {
                 id: 8,
                 active: true,
@@ -798,6 +842,23 @@ mod tests {
             ("missing", many(MAX_PATHS + 1)),
         ]);
         assert!(decode_shim(&missing).is_err());
+        // publish: only our own keys, a bounded value.
+        for (key, value) in [
+            ("ALTextToSpeech/TextDone", "1".to_string()),
+            ("SarAdapt/State with space", "1".to_string()),
+            ("SarAdapt/State", "x".repeat(MAX_PUBLISH_BYTES + 1)),
+        ] {
+            let m = map(vec![
+                ("type", "publish".into()),
+                ("id", 7.into()),
+                ("key", key.into()),
+                ("value", value.into()),
+            ]);
+            assert!(
+                matches!(decode_daemon(&m), Err(DecodeError::Invalid(_))),
+                "{key}"
+            );
+        }
         let long_path = map(vec![
             ("type", "check_animations".into()),
             ("id", 7.into()),

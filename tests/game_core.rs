@@ -1270,3 +1270,50 @@ fn the_language_is_set_once_per_session_and_after_a_resume() {
         2
     );
 }
+
+#[test]
+fn a_caregivers_pause_holds_through_a_lost_robot_and_never_times_out() {
+    let (mut w, mut g) = bare(Personality::Extrovert);
+    let sends = |effects: &[Effect], f: fn(&DaemonMessage) -> bool| {
+        effects.iter().any(|e| matches!(e, Effect::Send(m) if f(m)))
+    };
+    w.now += ms(100);
+    let first = g.tick(&mut ctx!(w));
+    let set = first
+        .iter()
+        .find_map(|e| match e {
+            Effect::Send(DaemonMessage::SetLanguage { id, .. }) => Some(*id),
+            _ => None,
+        })
+        .unwrap();
+    let greeting = g.on_reply(set, Ok(()), &mut ctx!(w));
+    assert!(sends(&greeting, |m| matches!(m, DaemonMessage::Say { .. })));
+    // Pause: speech stops, nothing more is said.
+    let held = g.hold(&mut ctx!(w));
+    assert!(g.held() && g.paused());
+    assert!(sends(&held, |m| matches!(m, DaemonMessage::StopAll { .. })));
+    assert!(
+        g.status().contains("paused by the caregiver"),
+        "{}",
+        g.status()
+    );
+    // The robot lost and back meanwhile: still held; far past the pause
+    // timeout: still held, not ended.
+    let _ = g.on_link(false, &mut ctx!(w));
+    w.now += Duration::from_secs(1);
+    assert!(g.on_link(true, &mut ctx!(w)).is_empty());
+    w.now += Duration::from_secs(3600);
+    assert!(g.tick(&mut ctx!(w)).is_empty());
+    assert!(!g.finished() && g.held());
+    // Resume: "welcome back" after the language is set again.
+    let back = g.release(&mut ctx!(w));
+    assert!(!g.held() && !g.paused());
+    assert!(sends(&back, |m| matches!(
+        m,
+        DaemonMessage::SetLanguage { .. }
+    )));
+    // The caregiver's stop ends it with its own reason.
+    let out = g.stop_because(&mut ctx!(w), "caregiver_stopped");
+    assert!(out.iter().any(|e| matches!(e, Effect::Record(r) if matches!(**r, Record::End { ref reason, .. } if reason == "caregiver_stopped"))));
+    assert_eq!(g.end_reason(), Some("caregiver_stopped"));
+}

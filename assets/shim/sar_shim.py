@@ -77,7 +77,8 @@ What it does
   WordRecognized, PeoplePerception/JustArrived and JustLeft,
   GazeAnalysis/PersonStartsLookingAtRobot and PersonStopsLookingAtRobot,
   FaceCharacteristics/PersonSmiling, SarAdapt/Personality, SarAdapt/Profile,
-  SarAdapt/Participant, SarAdapt/Condition and SarAdapt/Start; reads PeoplePerception/PeopleList and, for each
+  SarAdapt/Participant, SarAdapt/Condition, SarAdapt/Start,
+  SarAdapt/ParticipantSettings, SarAdapt/Pause and SarAdapt/Stop; reads PeoplePerception/PeopleList and, for each
   person, GazeDirection, IsLookingAtRobot, LookingAtRobotScore, HeadAngles,
   SmileProperties, IsFaceDetected and IsVisible with one getListData call
   per poll. ALMemory keeps a person's last values after the extractors
@@ -105,7 +106,10 @@ What it does
   ALTextToSpeech.stopAll() and the running animations cancelled; tablet ->
   ALTabletService.showWebview(--tablet-url) once per NAOqi connection and
   {text, image, options} as a JSON string raised as the ALMemory event
-  SarAdapt/Tablet (the page reads it), or code "unsupported" without it.
+  SarAdapt/Tablet (the page reads it), or code "unsupported" without it;
+  publish -> ALMemory.raiseEvent(key, value) of a SarAdapt/ key (the
+  daemon's state for the caregiver's page), after showWebview once per
+  NAOqi connection on a robot with a tablet.
 - A bad command (not MessagePack, unknown type, missing, unknown or
   mistyped field) is answered with an error when it has an id, otherwise
   logged and counted. Nothing the daemon or NAOqi does stops the shim.
@@ -168,6 +172,9 @@ MAX_TEXT_BYTES = 4096
 MAX_WORDS = 512
 MAX_PATHS = 512
 MAX_OPTIONS = 16
+MAX_PUBLISH_KEY = 64
+MAX_PUBLISH_BYTES = 32 * 1024
+PUBLISH_PREFIX = u"SarAdapt/"
 MAX_PEOPLE = 8
 MAX_ERROR_CHARS = 1000
 
@@ -184,6 +191,9 @@ EVENT_KEYS = [
     "SarAdapt/Participant",
     "SarAdapt/Condition",
     "SarAdapt/Start",
+    "SarAdapt/ParticipantSettings",
+    "SarAdapt/Pause",
+    "SarAdapt/Stop",
 ]
 PEOPLE_LIST = "PeoplePerception/PeopleList"
 # The per-person keys polled, grouped by the extractor that writes them. A
@@ -208,7 +218,7 @@ EXTRACTORS = ["ALPeoplePerception", "ALGazeAnalysis", "ALFaceCharacteristics", "
 
 # Commands run one after another on the sequencer thread; those in ORDERING
 # also hold back the says and gestures sent after them.
-SEQUENTIAL = ("set_vocabulary", "set_language", "check_animations", "session", "tablet")
+SEQUENTIAL = ("set_vocabulary", "set_language", "check_animations", "session", "tablet", "publish")
 ORDERING = ("set_language", "session")
 
 VOLUME_RANGE = (0, 100)
@@ -432,6 +442,8 @@ _PATHS = "paths"
 _OPTIONS = "options"
 _META = "meta"
 _OPT_TEXT = "optional text"
+_KEY = "publish key"
+_VALUE = "publish value"
 
 # Fields in a fixed order (Python 2's dicts have none), so errors name the
 # first missing field the same way everywhere.
@@ -447,6 +459,7 @@ SCHEMAS = {
     "session": [("id", _INT), ("active", _BOOL)],
     "stop_all": [("id", _INT)],
     "tablet": [("id", _INT), ("text", _OPT_TEXT), ("image", _OPT_TEXT), ("options", _OPTIONS)],
+    "publish": [("id", _INT), ("key", _KEY), ("value", _VALUE)],
 }
 OPTIONAL = set(["meta", "text@tablet", "image@tablet", "options@tablet"])
 
@@ -479,6 +492,20 @@ def _check_field(name, kind, v):
         return _check_text(name, v)
     if kind == _OPT_TEXT:
         return None if v is None else _check_text(name, v)
+    if kind == _KEY:
+        v = _check_text(name, v)
+        if (not v.startswith(PUBLISH_PREFIX) or len(v.encode("utf-8")) > MAX_PUBLISH_KEY
+                or any(c == u" " or ord(c) < 32 or ord(c) == 127 for c in v)):
+            raise Invalid("`key` must start with %s, without spaces, at most %d bytes"
+                          % (PUBLISH_PREFIX, MAX_PUBLISH_KEY))
+        return v
+    if kind == _VALUE:
+        if not isinstance(v, (text_type, bytes)):
+            raise Invalid("`%s` is not a string" % name)
+        v = to_text(v)
+        if len(v.encode("utf-8")) > MAX_PUBLISH_BYTES:
+            raise Invalid("`value` longer than %d bytes" % MAX_PUBLISH_BYTES)
+        return v
     if kind in (_WORDS, _PATHS, _OPTIONS):
         limit = {_WORDS: MAX_WORDS, _PATHS: MAX_PATHS, _OPTIONS: MAX_OPTIONS}[kind]
         if kind == _OPTIONS and v is None:
@@ -1381,6 +1408,8 @@ class Robot(object):
                     self._check_animations(key, f)
                 elif kind == "session":
                     self._session(key, f)
+                elif kind == "publish":
+                    self._publish(key, f)
                 else:
                     self._tablet(key, f)
             except Exception as e:
@@ -1621,6 +1650,32 @@ class Robot(object):
             except Exception as e:
                 errors.append(u"ALAutonomousLife.setState(%s): %s" % (target, qi_error_text(e)))
         return errors
+
+    def _show_page(self, tablet):
+        """showWebview(--tablet-url) once per NAOqi connection; False (and
+        the command answered) when the tablet refused it."""
+        with self.lock:
+            shown = self.page_shown
+        if not shown:
+            url = to_native(self.opts.tablet_url)
+            if wait(tablet.showWebview(url, _async=True)) is False:
+                return False
+            with self.lock:
+                self.page_shown = True
+        return True
+
+    def _publish(self, key, f):
+        """The daemon's state for the caregiver's page: the page is shown
+        (on a robot with a tablet) and the value raised in ALMemory."""
+        mem = self.service("ALMemory")
+        if mem is None:
+            self._answer(key, False, "ALMemory not available")
+            return
+        tablet = self.service("ALTabletService") if self.has_tablet() else None
+        if tablet is not None and not self._show_page(tablet):
+            log.warning("showWebview(%s) returned false", self.opts.tablet_url)
+        wait(mem.raiseEvent(to_native(f["key"]), to_native(f["value"]), _async=True))
+        self._answer(key, True, None)
 
     def _tablet(self, key, f):
         """The project's page (showWebview(url), once per NAOqi connection)

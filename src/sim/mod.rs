@@ -809,6 +809,18 @@ impl SimUser {
                 );
             }
             DaemonMessage::StopAll { id } => self.stop_all(*id, t, &mut out),
+            // ALMemory.raiseEvent: nothing here reads the tablet's state,
+            // so it is acknowledged like NAOqi's quick calls.
+            DaemonMessage::Publish { id, .. } => {
+                self.schedule(
+                    t + self.scaled(QUICK_S),
+                    Job::Done {
+                        id: *id,
+                        received: t,
+                        fail: None,
+                    },
+                );
+            }
         }
         out
     }

@@ -216,6 +216,20 @@ def main():
         shows = [c for c in c2 if c["method"] == "showWebview"]
         check("tablet: the project's page shown with showWebview(url), once per NAOqi connection",
               [c["args"] for c in shows] == [["http://198.18.0.1/apps/sar-adapt/index.html"]], shows)
+        state = json.dumps({"daemon": "idle", "participants": [{"id": "P01"}]})
+        daemon.send({"type": "publish", "id": 303, "key": "SarAdapt/State", "value": state})
+        r = daemon.wait_for(reply_for(303), 5)
+        check("publish: reply ok", r is not None and r["ok"], repr(r))
+        daemon.send({"type": "publish", "id": 304, "key": "ALTextToSpeech/TextDone", "value": "1"})
+        r = daemon.wait_for(reply_for(304), 5)
+        check("publish: a key that is not SarAdapt/ is refused", r is not None and not r["ok"], repr(r))
+        daemon.send({"type": "publish", "id": 305, "key": "SarAdapt/State", "value": "x" * (32 * 1024 + 1)})
+        r = daemon.wait_for(reply_for(305), 5)
+        check("publish: a value over 32 KiB is refused", r is not None and not r["ok"], repr(r))
+        c2 = calls(os.path.join(d, "fake2.calls.jsonl"))
+        raised = [c["args"] for c in c2 if c["method"] == "raiseEvent" and c["args"][0] != "SarAdapt/Tablet"]
+        check("publish: ALMemory.raiseEvent(key, value), only for the valid one",
+              raised == [["SarAdapt/State", state]], raised)
         check("tablet: never executeJS into whatever page is loaded",
               not [c for c in c2 if c["method"] in ("executeJS", "showImage")])
         pages = [json.loads(c["args"][1]) for c in c2
@@ -591,6 +605,16 @@ def run(daemon, d, py, url, shim):
     mem.raiseEvent("SarAdapt/Participant", "P07")
     mem.raiseEvent("SarAdapt/Condition", "rule")
     mem.raiseEvent("SarAdapt/Start", 1)
+    mem.raiseEvent("SarAdapt/ParticipantSettings", '{"id": "P08", "profile": "mci"}')
+    mem.raiseEvent("SarAdapt/Pause", "pause")
+    mem.raiseEvent("SarAdapt/Stop", "stop")
+    e6 = daemon.wait_for(lambda m: m.get("key") == "SarAdapt/ParticipantSettings", 3)
+    e7 = daemon.wait_for(lambda m: m.get("key") == "SarAdapt/Pause", 3)
+    e8 = daemon.wait_for(lambda m: m.get("key") == "SarAdapt/Stop", 3)
+    check("SarAdapt/ParticipantSettings, Pause and Stop forwarded",
+          e6 is not None and json.loads(e6["value"]) == {"id": "P08", "profile": "mci"}
+          and e7 is not None and e7["value"] == "pause" and e8 is not None and e8["value"] == "stop",
+          repr((e6, e7, e8)))
     e4 = daemon.wait_for(lambda m: m.get("key") == "SarAdapt/Participant", 3)
     e5 = daemon.wait_for(lambda m: m.get("key") == "SarAdapt/Condition", 3)
     check("SarAdapt/Participant forwarded", e4 is not None and e4["value"] == "P07", repr(e4))
