@@ -74,7 +74,9 @@
 //!   [`daemon::qwatch`] (Q-tables copied in), [`daemon::loader`] (the
 //!   thread that reads files while the loop runs), [`daemon::records`]
 //!   (the session-file writer thread), [`daemon::study`] (the participant
-//!   the caregiver picked, read by the loader), [`daemon::notify`] (systemd),
+//!   the caregiver picked, read by the loader), [`daemon::tablet`] (the
+//!   state published for the caregiver's tablet page and the page's
+//!   changes, checked), [`daemon::notify`] (systemd),
 //!   [`daemon::stats`] (measured rate and jitter over the whole run),
 //!   [`daemon::lograte`] (rate limits of the log lines a peer can
 //!   trigger), [`daemon::calibrate`] (`sar-adapt calibrate` on the same
@@ -106,7 +108,8 @@
 //! The NAOqi shim is Python (`assets/shim/sar_shim.py`): it runs beside
 //! NAOqi on the robot and speaks [`wire`] to the daemon; it owns the robot
 //! for each session (Autonomous Life, basic awareness). The tablet page
-//! (`assets/tablet/`) is a NAOqi app fed through ALMemory.
+//! (`assets/tablet/`) is a NAOqi app that talks to the daemon only through
+//! ALMemory: the daemon's state (`publish`) in, the caregiver's choices out.
 //!
 //! Data flow, offline: user model + engagement + reward -> [`env::Env`] ->
 //! [`train::train`] -> [`qtable::QTable`] file -> [`policy::Policy`] ->

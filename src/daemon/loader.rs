@@ -29,6 +29,10 @@ pub enum Job {
     Participant(String),
     /// Count a session of this participant as started.
     CountSession(String),
+    /// Add or change a participant from the tablet page.
+    SaveParticipant(super::tablet::Change),
+    /// List the participants for the tablet page.
+    ListParticipants,
 }
 
 /// What comes back.
@@ -44,6 +48,10 @@ pub enum Loaded {
     Participant(String, Result<Box<super::study::Chosen>, String>),
     /// A session counted: the participant's new count (or why not).
     Counted(String, Result<u64, String>),
+    /// A participant written from the tablet page (or why not).
+    Saved(String, Result<crate::participants::Participant, String>),
+    /// The participants listed, and how many more there are (or why not).
+    Listed(Result<(Vec<super::tablet::Listed>, usize), String>),
 }
 
 /// Requests that may wait for the thread.
@@ -91,6 +99,14 @@ impl Loader {
                             let r = super::study::count(&cfg, &id);
                             Loaded::Counted(id, r)
                         }
+                        Job::SaveParticipant(c) => {
+                            let state = crate::config::state_dir(&cfg.daemon);
+                            let r = super::tablet::save_change(&state, &cfg.session, &c);
+                            Loaded::Saved(c.id, r)
+                        }
+                        Job::ListParticipants => Loaded::Listed(super::tablet::listing(
+                            &crate::config::state_dir(&cfg.daemon),
+                        )),
                     };
                     // The loop has gone: so does this thread.
                     if done_tx.blocking_send(out).is_err() {

@@ -37,6 +37,7 @@ pub mod records;
 pub mod router;
 pub mod stats;
 pub mod study;
+pub mod tablet;
 
 use crate::config::{self, Config, Endpoint};
 use crate::engagement::EngagementParams;
@@ -388,6 +389,8 @@ struct Shell {
     /// Animations the robot lacks (its last check), and those logged so far.
     missing_animations: BTreeSet<String>,
     logged_missing: BTreeSet<String>,
+    /// The caregiver's tablet page: its state and the participants shown.
+    page: tablet::Page,
 }
 
 /// Rate limits of the log lines a peer can trigger (see [`lograte`]).
@@ -558,7 +561,9 @@ async fn main_loop(mut cfg: Config, opts: RunOptions) -> Result<RunSummary, RunE
         next_shell_id: SHELL_IDS,
         missing_animations: BTreeSet::new(),
         logged_missing: BTreeSet::new(),
+        page: tablet::Page::default(),
     };
+    sh.loader.ask(loader::Job::ListParticipants);
 
     // Control messages (replies, hellos) are handled the moment they
     // arrive, and so is speech (WordRecognized), so that a spoken answer
@@ -667,6 +672,17 @@ impl Shell {
                 self.animation_check = None;
                 self.animations_checked(ok, error, missing);
             }
+            ShimMessage::Reply { id, ok, error, .. } if self.page.take_reply(id) => {
+                if !ok {
+                    if let Some(n) = self.logs.failed.allow(now) {
+                        warn!(
+                            "cannot publish the state for the tablet page: {}{}",
+                            wire::printable(&error.unwrap_or_default(), 200),
+                            lograte::note(n)
+                        );
+                    }
+                }
+            }
             ShimMessage::Reply {
                 id,
                 ok,
@@ -756,6 +772,39 @@ impl Shell {
                 None => self.summary.events_rejected += 1,
             },
             "SarAdapt/Start" => self.caregiver.start = true,
+            "SarAdapt/ParticipantSettings" => self.participant_settings(value, now),
+            "SarAdapt/Pause" => match tablet::pause_flag(value) {
+                Some(on) => {
+                    if let Some(g) = self.game.as_mut() {
+                        info!(
+                            "caregiver {} the session",
+                            if on { "paused" } else { "resumed" }
+                        );
+                        if on {
+                            effects.extend(g.hold(&mut ctx!(self, now)));
+                        } else {
+                            effects.extend(g.release(&mut ctx!(self, now)));
+                        }
+                    }
+                }
+                None => {
+                    self.summary.events_rejected += 1;
+                    if let Some(n) = self.logs.caregiver.allow(now) {
+                        warn!(
+                            "SarAdapt/Pause refused: expected 1 (pause) or 0 (resume){}",
+                            lograte::note(n)
+                        );
+                    }
+                }
+            },
+            "SarAdapt/Stop" => {
+                if let Some(g) = self.game.as_mut() {
+                    info!("caregiver stopped the session");
+                    effects.extend(g.stop_because(&mut ctx!(self, now), "caregiver_stopped"));
+                }
+                // A start asked for and not yet made is called off too.
+                self.caregiver.start = false;
+            }
             "SarAdapt/Debug/Stall" if self.set.fault_injection => {
                 let s = value
                     .as_f64()
@@ -852,6 +901,7 @@ impl Shell {
         }
         self.apply(&effects);
         self.after_game(now);
+        self.publish_state(now);
         self.housekeeping(now);
     }
 
@@ -868,9 +918,40 @@ impl Shell {
             }
             loader::Loaded::Assets(r) => self.reload_assets(r.map(|a| *a)),
             loader::Loaded::Participant(id, r) => self.participant_read(id, r),
-            loader::Loaded::Counted(id, r) => match r {
-                Ok(n) => log::debug!("participant {id}: {n} sessions started"),
-                Err(e) => error!("cannot count the session of participant {id}: {e} (their next session repeats this one's condition and recipe)"),
+            loader::Loaded::Counted(id, r) => {
+                match r {
+                    Ok(n) => log::debug!("participant {id}: {n} sessions started"),
+                    Err(e) => error!("cannot count the session of participant {id}: {e} (their next session repeats this one's condition and recipe)"),
+                }
+                self.loader.ask(loader::Job::ListParticipants);
+            }
+            loader::Loaded::Saved(id, r) => {
+                match r {
+                    Ok(p) => {
+                        info!(
+                            "caregiver saved participant {id}: profile {}, personality {}, language {}, conditions {}",
+                            p.profile,
+                            p.personality,
+                            p.language,
+                            p.conditions.join(",")
+                        );
+                        self.page.refused = None;
+                        self.page.saves += 1;
+                    }
+                    Err(e) => {
+                        error!("cannot save participant {id} from the tablet: {e}");
+                        self.page.refused = Some(format!("{id}: {e}"));
+                        self.page.saves += 1;
+                    }
+                }
+                self.loader.ask(loader::Job::ListParticipants);
+            }
+            loader::Loaded::Listed(r) => match r {
+                Ok((list, more)) => {
+                    self.page.participants = list;
+                    self.page.more = more;
+                }
+                Err(e) => error!("cannot list the participants for the tablet: {e}"),
             },
         }
     }
@@ -901,6 +982,95 @@ impl Shell {
         } else {
             error!("cannot read participant {id} now (the file loader is busy): pick them again");
         }
+    }
+
+    /// `SarAdapt/ParticipantSettings` (the tablet page): checked here,
+    /// written off the loop's thread, then listed again.
+    fn participant_settings(&mut self, value: &rmpv::Value, now: Duration) {
+        match tablet::parse_change(value) {
+            Ok(c) => {
+                let id = c.id.clone();
+                if !self.loader.ask(loader::Job::SaveParticipant(c)) {
+                    error!(
+                        "cannot save participant {id} now (the file loader is busy): save again"
+                    );
+                    self.page.refused = Some(format!("{id}: busy, save again"));
+                    self.page.saves += 1;
+                }
+            }
+            Err(e) => {
+                self.summary.events_rejected += 1;
+                if let Some(n) = self.logs.caregiver.allow(now) {
+                    warn!(
+                        "SarAdapt/ParticipantSettings refused: {}{}",
+                        wire::printable(&e, 200),
+                        lograte::note(n)
+                    );
+                }
+                self.page.refused = Some(wire::printable(&e, 200));
+                self.page.saves += 1;
+            }
+        }
+    }
+
+    /// Publishes the state for the tablet page when it changed (and every
+    /// few seconds, so that the page knows the daemon is there).
+    fn publish_state(&mut self, now: Duration) {
+        if !self.link_up {
+            return;
+        }
+        let session = self.game.as_ref().map(|g| {
+            let (question, questions) = g.question();
+            tablet::Playing {
+                session: g.session_id().to_string(),
+                participant: g.participant().map(str::to_string),
+                question,
+                questions,
+                score: g.score(),
+                status: g.status(),
+            }
+        });
+        let daemon = match &self.game {
+            Some(g) if g.held() => "paused",
+            Some(_) => "playing",
+            None if self.page.last.is_some() => "ended",
+            None => "idle",
+        };
+        let state = tablet::State {
+            daemon,
+            start: self.set.start.clone(),
+            picked: self.caregiver.participant_pending.clone().or_else(|| {
+                self.caregiver
+                    .participant
+                    .as_ref()
+                    .map(|c| c.participant.id.clone())
+            }),
+            session,
+            last: self.page.last.clone(),
+            participants: self.page.participants.clone(),
+            more: self.page.more,
+            saves: self.page.saves,
+            refused: self.page.refused.clone(),
+        };
+        let text = state.to_json();
+        if !self.page.due(&text, now) {
+            return;
+        }
+        if wire::check_publish(tablet::STATE_KEY, &text).is_err() {
+            // Too many participants for one event: the list is cut.
+            self.page
+                .participants
+                .truncate(self.page.participants.len() / 2);
+            return;
+        }
+        let id = self.next_shell_id;
+        self.next_shell_id += 1;
+        self.link.send(&DaemonMessage::Publish {
+            id,
+            key: tablet::STATE_KEY.to_string(),
+            value: text.clone(),
+        });
+        self.page.sent(id, text, now);
     }
 
     fn participant_read(&mut self, id: String, r: Result<Box<study::Chosen>, String>) {
@@ -1085,6 +1255,13 @@ impl Shell {
         if self.game.as_ref().is_some_and(|g| g.finished()) {
             if let Some(g) = self.game.take() {
                 info!("session ended: score {}/{}", g.score(), g.decisions().len());
+                self.page.last = Some(tablet::Ended {
+                    session: g.session_id().to_string(),
+                    participant: g.participant().map(str::to_string),
+                    score: g.score(),
+                    questions: g.decisions().len(),
+                    reason: g.end_reason().unwrap_or("completed").to_string(),
+                });
                 self.summary.command_timeouts += g.timeouts() as u64;
                 self.summary.unanswerable += g.unanswerable() as u64;
                 self.summary.answers_ignored += g.answers_ignored() as u64;
