@@ -7,10 +7,28 @@
 //! with `SAR_REQUIRE_CHROMIUM=1` (CI installs it) that is a failure.
 
 mod common;
+#[path = "common/venv.rs"]
+mod venv;
+#[path = "tablet/webdriver.rs"]
+mod webdriver;
 
-use common::{repo, Tmp, WebServer};
+use common::{
+    bin, first_line, install_qtables, repo, signal, spawn_daemon, wait_exit, Tmp, WebServer,
+};
+use sar_adapt::session::{self, Record};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+fn on_path(names: &[&str]) -> Option<PathBuf> {
+    names.iter().find_map(|name| {
+        std::env::var_os("PATH").and_then(|paths| {
+            std::env::split_paths(&paths)
+                .map(|d| d.join(name))
+                .find(|p| p.is_file())
+        })
+    })
+}
 
 fn chromium() -> Option<PathBuf> {
     let found = ["chromium", "chromium-browser", "google-chrome"]
@@ -137,7 +155,10 @@ fn the_tablet_page_shows_the_question_and_its_options() {
         calls.contains("service ALMemory") && calls.contains("subscriber SarAdapt/Tablet"),
         "{calls}"
     );
-    assert!(dom.contains("id=\"status\" class=\"online\""), "{dom}");
+    // Connected to NAOqi, but no daemon state (this stand-in publishes
+    // none): the page says the service does not answer.
+    assert!(dom.contains("id=\"status\" class=\"nodaemon\""), "{dom}");
+    assert!(dom.contains("does not answer"), "{dom}");
 
     // A page loaded after the value was raised shows it (ALMemory keeps it).
     let dom = render(&browser, &tmp, server.port, &format!("now={}", enc(title)));
@@ -175,4 +196,473 @@ fn the_tablet_page_shows_the_question_and_its_options() {
     for sel in ["#text { font-size: 64px", "#options { font-size: 56px"] {
         assert!(css.contains(sel), "{sel}");
     }
+}
+
+// ---- the caregiver's whole session, in a real browser, against the daemon --
+
+/// A PNG's pixels as Python's zlib reads them (stdlib only): how many
+/// distinct colours, the share of pixels unlike the commonest one, and the
+/// share of the bottom 40 rows that are the warning banner's red.
+const PNG_CHECK: &str = r#"
+import sys, zlib, struct, json, collections
+b = open(sys.argv[1], "rb").read()
+assert b[:8] == b"\x89PNG\r\n\x1a\n", "not a PNG"
+i, idat, w, h, ct = 8, b"", 0, 0, 0
+while i < len(b):
+    n, t = struct.unpack(">I4s", b[i:i + 8]); d = b[i + 8:i + 8 + n]; i += 12 + n
+    if t == b"IHDR": w, h, depth, ct = struct.unpack(">IIBB", d[:10])
+    elif t == b"IDAT": idat += d
+bpp = {2: 3, 6: 4}[ct]; raw = zlib.decompress(idat); stride = w * bpp
+rows, prev, p = [], bytearray(stride), 0
+for y in range(h):
+    f = raw[p]; line = bytearray(raw[p + 1:p + 1 + stride]); p += 1 + stride
+    for x in range(stride):
+        a = line[x - bpp] if x >= bpp else 0; up = prev[x]; c = prev[x - bpp] if x >= bpp else 0
+        if f == 1: line[x] = (line[x] + a) & 255
+        elif f == 2: line[x] = (line[x] + up) & 255
+        elif f == 3: line[x] = (line[x] + (a + up) // 2) & 255
+        elif f == 4:
+            pa, pb, pc = abs(up - c), abs(a - c), abs(a + up - 2 * c)
+            line[x] = (line[x] + (a if pa <= pb and pa <= pc else up if pb <= pc else c)) & 255
+    rows.append(bytes(line)); prev = line
+px = collections.Counter(); red = 0
+for y, r in enumerate(rows):
+    for x in range(0, stride, bpp):
+        c = r[x:x + 3]; px[c] += 1
+        if y >= h - 40 and c[0] > 150 and c[1] < 80 and c[2] < 80: red += 1
+top = px.most_common(1)[0][1]
+print(json.dumps({"w": w, "h": h, "colours": len(px), "ink": 1 - top / float(w * h), "banner_red": red / float(w * 40)}))
+"#;
+
+struct Shot {
+    colours: u64,
+    ink: f64,
+    banner_red: f64,
+}
+
+/// Saves a screenshot (under target/tablet-shots/ for a reader to look at)
+/// and measures it.
+fn shot(d: &webdriver::Driver, name: &str) -> Shot {
+    let png = d.screenshot();
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("tablet-shots");
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join(format!("{name}.png"));
+    std::fs::write(&path, &png).unwrap();
+    let o = Command::new("python3")
+        .args(["-c", PNG_CHECK])
+        .arg(&path)
+        .output()
+        .expect("python3");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(
+        (v["w"].as_u64(), v["h"].as_u64()),
+        (Some(1280), Some(800)),
+        "{name}: {v}"
+    );
+    let s = Shot {
+        colours: v["colours"].as_u64().unwrap(),
+        ink: v["ink"].as_f64().unwrap(),
+        banner_red: v["banner_red"].as_f64().unwrap(),
+    };
+    // Not blank: text drawn (antialiased type gives many colours).
+    assert!(
+        s.colours > 20 && s.ink > 0.01,
+        "{name} looks blank: {v} ({})",
+        path.display()
+    );
+    s
+}
+
+fn spawn_py(py: &Path, script: &Path, args: &[&str], tmp: &Tmp, tag: &str) -> Child {
+    Command::new(py)
+        .env("PYTHONDONTWRITEBYTECODE", "1")
+        .arg("-u")
+        .arg(script)
+        .args(args)
+        .stdout(std::fs::File::create(tmp.path(&format!("{tag}.out"))).unwrap())
+        .stderr(std::fs::File::create(tmp.path(&format!("{tag}.log"))).unwrap())
+        .stdin(Stdio::null())
+        .spawn()
+        .unwrap()
+}
+
+struct Kill(Vec<Child>);
+impl Drop for Kill {
+    fn drop(&mut self) {
+        for c in &mut self.0 {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+fn session_files(dir: &Path) -> Vec<PathBuf> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map(|rd| {
+            rd.filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| p.extension().is_some_and(|x| x == "jsonl"))
+                .collect()
+        })
+        .unwrap_or_default();
+    v.sort();
+    v
+}
+
+fn classes(d: &webdriver::Driver) -> String {
+    d.js("return document.body.className;")
+        .as_str()
+        .unwrap_or("")
+        .to_string()
+}
+
+fn exists(d: &webdriver::Driver, css: &str) -> bool {
+    d.js(&format!(
+        "return !!document.querySelector({});",
+        serde_json::Value::from(css)
+    ))
+    .as_bool()
+    .unwrap_or(false)
+}
+
+/// The daemon's log and the others, for a failure message.
+fn logs(tmp: &Tmp) -> String {
+    ["daemon.log", "shim.log", "fake.log", "bridge.log"]
+        .iter()
+        .map(|f| {
+            let t = std::fs::read_to_string(tmp.path(f)).unwrap_or_default();
+            let tail: Vec<&str> = t.lines().rev().take(25).collect();
+            format!(
+                "--- {f}\n{}",
+                tail.into_iter().rev().collect::<Vec<_>>().join("\n")
+            )
+        })
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+#[test]
+fn a_caregiver_runs_sessions_from_the_tablet_through_naoqi_and_the_daemon() {
+    let Some(browser) = chromium() else { return };
+    let Some(driver_bin) = on_path(&["chromedriver"]) else {
+        assert!(
+            std::env::var("SAR_REQUIRE_CHROMIUM").as_deref() != Ok("1"),
+            "SAR_REQUIRE_CHROMIUM=1 but there is no chromedriver on the PATH (Debian: apt-get install chromium-driver)"
+        );
+        eprintln!("tablet: SKIPPED: no chromedriver on the PATH (Debian: apt-get install chromium-driver)");
+        return;
+    };
+    let py = venv::python();
+    let tmp = Tmp::new("tabl");
+    install_qtables(&tmp);
+    let state = tmp.path("state");
+    // One participant registered beforehand; the caregiver adds another.
+    let o = Command::new(bin())
+        .args([
+            "participants",
+            "--state-dir",
+            state.to_str().unwrap(),
+            "add",
+            "P01",
+        ])
+        .args(["--profile", "healthy", "--condition", "learned"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+
+    // The robot's web root: the page as installed, and QiMessaging.
+    let root = tmp.path("www");
+    copy_dir(
+        &repo().join("assets/tablet/html"),
+        &root.join("apps/sar-adapt"),
+    );
+    std::fs::create_dir_all(root.join("libs/qi/2")).unwrap();
+    std::fs::copy(
+        repo().join("tests/tablet/qi-bridge.js"),
+        root.join("libs/qi/2/qi.js"),
+    )
+    .unwrap();
+
+    let mut procs = Kill(Vec::new());
+    let scale = "15";
+    procs.0.push(spawn_py(
+        &py,
+        &repo().join("tests/python/fake_pepper.py"),
+        &[
+            "--listen",
+            "tcp://127.0.0.1:0",
+            "--seed",
+            "4",
+            "--time-scale",
+            scale,
+            "--tablet",
+        ],
+        &tmp,
+        "fake",
+    ));
+    let url = first_line(&tmp.path("fake.out"), Duration::from_secs(30))
+        .unwrap_or_else(|| panic!("no fake Pepper URL\n{}", logs(&tmp)));
+    procs.0.push(spawn_py(
+        &py,
+        &repo().join("tests/tablet/qi_bridge.py"),
+        &[
+            "--qi-url",
+            &url,
+            "--root",
+            root.to_str().unwrap(),
+            "--port-file",
+            tmp.path("bridge.port").to_str().unwrap(),
+        ],
+        &tmp,
+        "bridge",
+    ));
+    let port = first_line(&tmp.path("bridge.port"), Duration::from_secs(30))
+        .unwrap_or_else(|| panic!("no bridge port\n{}", logs(&tmp)));
+    let page = format!("http://127.0.0.1:{port}/apps/sar-adapt/index.html");
+    let mut daemon = spawn_daemon(
+        &tmp,
+        "[daemon]\nstats_interval_s = 5\n[session]\nstart = \"caregiver\"\nbetween_sessions_s = 1\npause_timeout_s = 300\n[game]\nanswer_timeout_s = 45\nready_timeout_s = 45\ncommand_timeout_s = 60\n",
+        &["--time-scale", scale, "--seed", "9"],
+        "daemon.log",
+    );
+    let events = format!("ipc://{}/run/events.sock", tmp.0.display());
+    let commands = format!("ipc://{}/run/commands.sock", tmp.0.display());
+    procs.0.push(spawn_py(
+        &py,
+        &repo().join("assets/shim/sar_shim.py"),
+        &[
+            "--qi-url",
+            &url,
+            "--events",
+            &events,
+            "--commands",
+            &commands,
+            "--tablet-url",
+            &page,
+        ],
+        &tmp,
+        "shim",
+    ));
+
+    let d = webdriver::Driver::start(&driver_bin, &browser, &tmp.path("chrome"));
+    d.goto(&format!("{page}?stale_ms=3000"));
+    let long = Duration::from_secs(60);
+    let p01 = "#participants button[data-id=\"P01\"]";
+    d.wait(long, "P01 in the caregiver's list", |d| exists(d, p01));
+    assert!(classes(&d).contains("view-caregiver"), "{}", classes(&d));
+    assert!(d.text(p01).contains("healthy"), "{}", d.text(p01));
+    assert!(
+        exists(&d, "#status.online"),
+        "{}\n{}",
+        d.text("#status"),
+        logs(&tmp)
+    );
+    shot(&d, "1-caregiver");
+
+    // Add a participant from the page.
+    d.type_into("#f-id", "P02");
+    d.click("#f-profile option[value=\"mci\"]");
+    d.click("#f-language option[value=\"en\"]");
+    d.type_into("#f-condition", "rule");
+    d.click("#save");
+    let p02 = "#participants button[data-id=\"P02\"]";
+    d.wait(long, "P02 saved and listed", |d| exists(d, p02));
+    assert!(
+        d.text(p02).contains("mci · extrovert · en · rule"),
+        "{}",
+        d.text(p02)
+    );
+    let f = std::fs::read_to_string(state.join("participants/P02.toml")).unwrap();
+    assert!(
+        f.contains("profile = \"mci\"") && f.contains("language = \"en\""),
+        "{f}"
+    );
+    assert!(d.text("#note").contains("Saved P02"), "{}", d.text("#note"));
+
+    // Settings the daemon refuses: one clear line in its log, and the page says why.
+    d.js("SarQi.raise('SarAdapt/ParticipantSettings', JSON.stringify({id: 'P03', profile: 'sick'})); return 1;");
+    d.wait(long, "the refusal in the daemon's log", |_| {
+        std::fs::read_to_string(tmp.path("daemon.log"))
+            .unwrap_or_default()
+            .contains("SarAdapt/ParticipantSettings refused")
+    });
+    let log = std::fs::read_to_string(tmp.path("daemon.log")).unwrap_or_default();
+    let refused: Vec<&str> = log
+        .lines()
+        .filter(|l| l.contains("ParticipantSettings refused"))
+        .collect();
+    assert_eq!(refused.len(), 1, "{refused:?}");
+    assert!(refused[0].contains("profile `sick`"), "{}", refused[0]);
+    assert!(!state.join("participants/P03.toml").exists());
+
+    // Pick P01, see their settings, change one.
+    d.click(p01);
+    assert_eq!(d.js("return document.getElementById('f-id').value;"), "P01");
+    assert_eq!(
+        d.js("return document.getElementById('f-profile').value;"),
+        "healthy"
+    );
+    d.click("#f-personality option[value=\"introvert\"]");
+    d.click("#save");
+    d.wait(long, "P01 now introvert", |d| {
+        d.text(p01).contains("introvert")
+    });
+
+    // Start P01's session: the person's view, a question in large type.
+    d.click(p01);
+    d.click("#start");
+    d.wait(long, "the game view", |d| classes(d).contains("view-game"));
+    d.wait(
+        Duration::from_secs(120),
+        "a question with its options",
+        |d| {
+            d.text("#progress").contains("question")
+                && d.js("return document.querySelectorAll('#options li').length;")
+                    .as_u64()
+                    >= Some(2)
+        },
+    );
+    assert!(
+        d.text("#progress").starts_with("P01"),
+        "{}",
+        d.text("#progress")
+    );
+    let question = d.text("#text");
+    assert!(!question.is_empty());
+    let font = d.js("return getComputedStyle(document.getElementById('text')).fontSize;");
+    assert_eq!(font, "64px");
+    shot(&d, "2-question");
+
+    // Pause and resume from the page.
+    d.click("#pause");
+    d.wait(long, "paused", |d| {
+        d.text("#pause") == "Resume" && d.text("#progress").contains("paused")
+    });
+    d.click("#pause");
+    d.wait(long, "resumed", |d| d.text("#pause") == "Pause");
+    let log = std::fs::read_to_string(tmp.path("daemon.log")).unwrap_or_default();
+    assert!(
+        log.contains("caregiver paused the session")
+            && log.contains("caregiver resumed the session"),
+        "{}",
+        logs(&tmp)
+    );
+
+    // The whole session, to the end score.
+    d.wait(Duration::from_secs(400), "the end of P01's session", |d| {
+        classes(d).contains("view-ended")
+    });
+    let files = session_files(&state.join("sessions"));
+    assert_eq!(files.len(), 1, "{}", logs(&tmp));
+    let sf = session::read(&files[0]).unwrap();
+    assert!(sf.complete, "{}", files[0].display());
+    let Some(Record::Start {
+        study, personality, ..
+    }) = sf.records.first()
+    else {
+        panic!("no start record")
+    };
+    assert_eq!(study.participant.as_deref(), Some("P01"));
+    assert_eq!(
+        personality, "introvert",
+        "the setting changed at the tablet"
+    );
+    let Some(Record::End {
+        score,
+        questions,
+        reason,
+        ..
+    }) = sf.records.last()
+    else {
+        panic!("no end record")
+    };
+    assert_eq!(reason, "completed", "{}", logs(&tmp));
+    assert_eq!(d.text("#end-score"), format!("Score {score} / {questions}"));
+    assert!(
+        d.text("#end-detail").starts_with("P01"),
+        "{}",
+        d.text("#end-detail")
+    );
+    shot(&d, "3-ended");
+
+    // Back to the participants; P02's session, stopped by the caregiver.
+    d.click("#back");
+    d.wait(long, "the caregiver's view again", |d| {
+        classes(d).contains("view-caregiver")
+    });
+    assert!(d.text(p01).contains("1 sessions"), "{}", d.text(p01));
+    d.click(p02);
+    d.click("#start");
+    d.wait(Duration::from_secs(120), "P02 playing", |d| {
+        classes(d).contains("view-game") && d.text("#progress").starts_with("P02")
+    });
+    d.click("#stop");
+    d.wait(long, "P02's session stopped", |d| {
+        classes(d).contains("view-ended")
+    });
+    assert!(
+        d.text("#end-detail").contains("caregiver stopped"),
+        "{}",
+        d.text("#end-detail")
+    );
+    let files = session_files(&state.join("sessions"));
+    assert_eq!(files.len(), 2);
+    let sf = session::read(&files[1]).unwrap();
+    let Some(Record::Start {
+        study,
+        profile,
+        language,
+        ..
+    }) = sf.records.first()
+    else {
+        panic!("no start record")
+    };
+    assert_eq!(
+        (
+            study.participant.as_deref(),
+            study.condition.as_deref(),
+            profile.as_str(),
+            language.as_str()
+        ),
+        (Some("P02"), Some("rule"), "mci", "en")
+    );
+    assert!(
+        matches!(sf.records.last(), Some(Record::End { reason, .. }) if reason == "caregiver_stopped")
+    );
+
+    // The daemon goes away: the page says so.
+    signal(&daemon, "TERM");
+    assert!(wait_exit(&mut daemon, Duration::from_secs(10)).is_some());
+    d.wait(long, "the no-daemon message", |d| {
+        exists(d, "#status.nodaemon")
+    });
+    assert!(
+        d.text("#status").contains("does not answer"),
+        "{}",
+        d.text("#status")
+    );
+    let s = shot(&d, "4-no-daemon");
+    assert!(
+        s.banner_red > 0.5,
+        "the warning banner: {} red",
+        s.banner_red
+    );
+
+    // NAOqi goes away: the page says the robot is not reachable.
+    let _ = procs.0[0].kill();
+    let _ = procs.0[0].wait();
+    d.wait(long, "the robot-gone message", |d| {
+        exists(d, "#status.offline")
+    });
+    assert!(
+        d.text("#status").contains("not reachable"),
+        "{}",
+        d.text("#status")
+    );
+    let s = shot(&d, "5-no-robot");
+    assert!(
+        s.banner_red > 0.5,
+        "the warning banner: {} red",
+        s.banner_red
+    );
 }
