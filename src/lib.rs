@@ -13,9 +13,10 @@
 //! |---|---|---|
 //! | [`model`], [`engagement`], [`rng`], [`session`], [`wire`] | shared definitions: the state space and actions (with their containers [`model::PerLevel`], [`model::PerAction`]), the engagement function, the portable generator, the session-record format, the daemon-shim protocol | each other, [`assets`] |
 //! | [`learn`] | the offline side: user models, reward, training, evaluation, solving, fitting, off-policy evaluation, the Q-table file | shared definitions only: nothing from [`game`], [`daemon`], [`sim`] or [`cli`] |
-//! | [`game`] | one session, pure: the quiz state machine, languages, spoken forms, answers, recipes, personalities, perception, calibration | shared definitions, [`config`]; of [`learn`] only the Q-table ([`learn::qtable`]) |
+//! | [`game`] | one session, pure: the quiz state machine, languages, spoken forms, answers, recipes, personalities, perception, calibration, the session's study condition ([`game::condition`]) | shared definitions, [`config`]; of [`learn`] only the Q-table ([`learn::qtable`]) and the baseline policies a condition plays ([`learn::policy`]) |
 //! | [`daemon`] | the robot's shell: sockets, timers, files, signals | anything but [`cli`] and [`sim`] |
 //! | [`sim`] | the simulated robot and person ([`sim::SimulatedPepper`]) and its shell | [`game`] (recipes, words), [`learn::usermodel`], shared definitions |
+//! | [`study`] | running a study: participants, session records as tidy data, reports | shared definitions, [`game`], [`learn`], [`fsutil`], [`svg`] |
 //! | [`cli`] | one file per subcommand | everything |
 //! | [`assets`], [`config`], [`fsutil`], [`svg`] | infrastructure: checked TOML loading, the daemon's config, careful file handling, SVG charts | [`fsutil`]; [`config`] also the game's labels |
 //!
@@ -129,11 +130,11 @@
 //!   writes that replace only regular files, private files and directories,
 //!   and removing only stale sockets.
 //! - [`svg`]: the SVG charts (convergence plots).
-//! - [`participants`]: a study's pseudonymous participants, one TOML file
+//! - [`study::participants`]: a study's pseudonymous participants, one TOML file
 //!   each in the state directory (settings, rotations; erase on request).
-//! - [`dataset`]: session records read with every problem named, and the
+//! - [`study::dataset`]: session records read with every problem named, and the
 //!   tidy CSV tables of `sessions export`.
-//! - [`report`]: the pictures people read: each session in its language,
+//! - [`study::report`]: the pictures people read: each session in its language,
 //!   and the printable study report (HTML with inline SVG).
 //! - [`cli`]: the `sar-adapt` subcommands (`train`, `inspect`, `eval`,
 //!   `solve`, `fit`, `ope`, `synth`, `figures`, `bench`, `run`, `sim`,

@@ -197,7 +197,16 @@ mod tests {
     fn zeros() -> QTable {
         QTable::zeros(crate::learn::qtable::Provenance {
             user_model: "test".into(),
-            hyperparameters: crate::learn::train::TrainConfig::default().hyperparameters(),
+            hyperparameters: crate::learn::qtable::Hyperparameters {
+                epochs: 1,
+                episodes: 1,
+                questions: 8,
+                alpha: 0.1,
+                gamma: 0.9,
+                epsilon: 0.1,
+                epsilon_decay: 0.99,
+                seed: 1,
+            },
             sar_adapt_version: crate::VERSION.into(),
             commit: None,
         })

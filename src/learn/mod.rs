@@ -81,10 +81,12 @@ mod tests {
 
     #[test]
     fn the_game_uses_the_learner_only_for_the_q_table() {
+        // And for the baseline policies a study condition plays (one
+        // definition of `rule`, the one evaluation compares against).
         for (file, path) in paths_used("game") {
             if path.starts_with("learn") {
                 assert!(
-                    path.starts_with("learn::qtable"),
+                    path.starts_with("learn::qtable") || path.starts_with("learn::policy"),
                     "{file} uses crate::{path}"
                 );
             }
