@@ -11,7 +11,7 @@ use std::process::{Command, Stdio};
 use std::sync::OnceLock;
 use std::time::{Duration, Instant, SystemTime};
 
-fn target_dir() -> PathBuf {
+pub fn target_dir() -> PathBuf {
     // CARGO_TARGET_TMPDIR is <target>/tmp, whatever CARGO_TARGET_DIR says.
     Path::new(env!("CARGO_TARGET_TMPDIR"))
         .parent()
@@ -19,7 +19,7 @@ fn target_dir() -> PathBuf {
         .unwrap_or_else(|| repo().join("target"))
 }
 
-fn fnv1a(bytes: &[u8]) -> u64 {
+pub fn fnv1a(bytes: &[u8]) -> u64 {
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
     for b in bytes {
         h ^= u64::from(*b);
@@ -28,7 +28,7 @@ fn fnv1a(bytes: &[u8]) -> u64 {
     h
 }
 
-fn run_logged(cmd: &mut Command, what: &str) -> Result<String, String> {
+pub fn run_logged(cmd: &mut Command, what: &str) -> Result<String, String> {
     let out = cmd
         .stdin(Stdio::null())
         .output()
@@ -51,10 +51,10 @@ fn run_logged(cmd: &mut Command, what: &str) -> Result<String, String> {
 }
 
 /// A lock directory (mkdir is atomic), taken over when older than 20 minutes.
-struct DirLock(PathBuf);
+pub struct DirLock(PathBuf);
 
 impl DirLock {
-    fn take(path: PathBuf) -> Result<DirLock, String> {
+    pub fn take(path: PathBuf) -> Result<DirLock, String> {
         let t = Instant::now();
         loop {
             match std::fs::create_dir(&path) {
